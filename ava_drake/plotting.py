@@ -27,6 +27,8 @@ __all__ = [
     "attitude_rpy_deg",
     "plot_tracking",
     "plot_error_comparison",
+    "plot_sub_attitude",
+    "plot_reliability",
 ]
 
 STYLE: dict[str, Any] = {
@@ -236,6 +238,66 @@ def plot_tracking(log: dict, path: str | Path, title: str = "") -> Path:
         if K:
             first.set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1.0)
         fig.suptitle(title or "Payload tracking", fontsize=12)
+        fig.savefig(out)
+    return out
+
+
+def plot_sub_attitude(log: dict, i: int, R_desired: np.ndarray, path: str | Path, title: str = "") -> Path:
+    """One sub-aircraft's attitude tracking (the paper's Figure 11), written to ``path``.
+
+    ``R_desired`` [K,3,3] is the attitude setpoint R_WB_d that sub-aircraft ``i`` (0-based) was
+    sent at each log sample (e.g. from the allocator); the actual attitude is ``log["R_sub"][:, i]``.
+    Panels: roll, pitch, yaw (deg; setpoint dashed, actual solid; Drake's R = Rz Ry Rx, unwrapped)
+    and the angle between the desired and actual thrust axes R e3 (deg), the part of the attitude
+    that moves the platform (a quadrotor's yaw is free on its ball joint). Returns the path written.
+    """
+    from matplotlib import rc_context
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    t = _array(log, "t", ())
+    K = t.shape[0]
+    R_sub = np.asarray(log.get("R_sub", np.empty((0,))), dtype=float)
+    if R_sub.ndim != 4 or R_sub.shape[0] != K or R_sub.shape[2:] != (3, 3):
+        raise AvaInputError(f"log: 'R_sub' has shape {R_sub.shape}; expected [{K}, n, 3, 3]")
+    if not 0 <= i < R_sub.shape[1]:
+        raise AvaInputError(f"sub-aircraft index {i}: the log has {R_sub.shape[1]} (0-based)")
+    R_d = np.asarray(R_desired, dtype=float)
+    if R_d.shape != (K, 3, 3):
+        raise AvaInputError(f"R_desired has shape {R_d.shape}; expected [{K}, 3, 3]")
+    R_a = R_sub[:, i]
+    act, ref = _rpy(R_a), _rpy(R_d)
+    both = np.flatnonzero(np.isfinite(act[:, 0]) & np.isfinite(ref[:, 0]))
+    if both.size:
+        act += 2 * np.pi * np.round((ref[both[0]] - act[both[0]]) / (2 * np.pi))
+    axis_err = np.degrees(np.arccos(np.clip(np.einsum("ki,ki->k", R_a[:, :, 2], R_d[:, :, 2]), -1.0, 1.0)))
+    color = _sub_colors(i + 1)[i]
+
+    out = _output_path(path)
+    with rc_context(STYLE):
+        fig = Figure(figsize=(13.5, 3.6), layout="constrained")
+        FigureCanvasAgg(fig)
+        axes = fig.subplots(1, 4, sharex=True)
+        for j, name in enumerate(("roll", "pitch", "yaw")):
+            ax = axes[j]
+            ax.plot(t, np.degrees(ref[:, j]), **_REF_STYLE)
+            ax.plot(t, np.degrees(act[:, j]), color=color, linestyle="-")
+            ax.set_title(f"sub {i + 1} {name}")
+            ax.set_ylabel(f"{name} (deg)")
+        handles = [Line2D([], [], **_REF_STYLE), Line2D([], [], color=color, linestyle="-")]
+        axes[0].legend(handles, ["setpoint", "actual"], loc="best")
+        ax = axes[3]
+        ax.plot(t, axis_err, color=color)
+        ax.set_title(r"thrust-axis error: angle of $R_d e_3$, $R e_3$")
+        ax.set_ylabel("error (deg)")
+        _from_zero(ax, axis_err)
+        _summary(ax, axis_err, "deg", ".3g")
+        for ax in axes:
+            ax.set_xlabel("t (s)")
+        if K:
+            axes[0].set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1.0)
+        fig.suptitle(title or f"Attitude tracking of sub-aircraft {i + 1} (PX4 law)", fontsize=12)
         fig.savefig(out)
     return out
 

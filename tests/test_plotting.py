@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
@@ -10,7 +11,15 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from ava_drake.errors import AvaInputError  # noqa: E402
-from ava_drake.plotting import attitude_rpy_deg, plot_tracking, tracking_errors  # noqa: E402
+from ava_drake.plotting import (  # noqa: E402
+    REFERENCE_COLOR,
+    attitude_rpy_deg,
+    plot_error_comparison,
+    plot_reliability,
+    plot_sub_attitude,
+    plot_tracking,
+    tracking_errors,
+)
 from ava_drake.rotations import rpy_to_rotmat  # noqa: E402
 
 POS_ERR = 0.1  # m
@@ -105,3 +114,71 @@ def test_bad_logs_name_the_key():
     log["p0_ref"] = log["p0_ref"][:5]
     with pytest.raises(AvaInputError, match=r"p0_ref.*shape \(5, 3\)"):
         tracking_errors(log)
+
+
+# --------------------------------------------------------------------------- Figure 11 and the shared style
+
+
+def _with_subs(log: dict[str, np.ndarray], n: int = 3) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Adds R_sub: each quadrotor the setpoint tilted 4 deg about its body x (so the thrust axis is 4 deg off)."""
+    K = len(log["t"])
+    R_d = np.array([rpy_to_rotmat(np.array([0.0, 0.0, 0.3 * tk])) for tk in log["t"]])
+    tilt = rpy_to_rotmat(np.array([np.radians(4.0), 0.0, 0.0]))
+    log = dict(log, R_sub=np.repeat((R_d @ tilt)[:, None], n, axis=1))
+    assert log["R_sub"].shape == (K, n, 3, 3)
+    return log, R_d
+
+
+def test_plot_sub_attitude_writes_a_png_and_checks_shapes(tmp_path):
+    log, R_d = _with_subs(synthetic_log(K=120))
+    out = plot_sub_attitude(log, 1, R_d, tmp_path / "fig11.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
+    with pytest.raises(AvaInputError, match="sub-aircraft index 3"):
+        plot_sub_attitude(log, 3, R_d, tmp_path / "x.png")
+    with pytest.raises(AvaInputError, match=r"R_desired has shape \(5, 3, 3\)"):
+        plot_sub_attitude(log, 0, R_d[:5], tmp_path / "x.png")
+
+
+@pytest.fixture
+def captured_figures(monkeypatch):
+    """Every figure the plotting module saves, kept for inspection."""
+    from matplotlib.figure import Figure
+
+    figures = []
+    original = Figure.savefig
+
+    def savefig(self, *args, **kwargs):
+        figures.append(self)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", savefig)
+    return figures
+
+
+def test_every_figure_shares_one_style_units_dashed_reference_solid_actual(tmp_path, captured_figures):
+    """The project's figures: every axis labelled with a unit, references dashed in one colour, data solid."""
+    from matplotlib import colors
+
+    log, R_d = _with_subs(synthetic_log(K=120))
+    plot_tracking(log, tmp_path / "a.png")
+    plot_sub_attitude(log, 0, R_d, tmp_path / "b.png")
+    plot_error_comparison({"tlc": log, "mpc": synthetic_log(K=120)}, tmp_path / "c.png")
+    plot_reliability({"n = 3": (3, 0)}, tmp_path / "d.png")
+    assert len(captured_figures) == 4
+    ref = colors.to_rgba(REFERENCE_COLOR)
+    for fig in captured_figures:
+        axes = [ax for ax in fig.axes if ax.lines]
+        assert axes
+        for ax in axes:
+            assert re.search(r"\(.+\)", ax.get_ylabel()), ax.get_ylabel()  # "(unit)", or P(...) for a probability
+            for line in ax.lines:
+                style = line.get_linestyle()
+                if colors.to_rgba(line.get_color()) == ref:
+                    assert style == "--", (ax.get_title(), style)  # the reference: dashed
+                else:
+                    assert style == "-", (ax.get_title(), style)  # the actual quantity: solid
+        bottom = [ax for ax in axes if ax.get_xlabel()]
+        assert bottom and all(ax.get_xlabel() in ("t (s)", r"$P(f_1)$: one autopilot fails") for ax in bottom)
+    # the tracking figure draws a dashed reference in each of its six profile panels
+    dashed = [ax for ax in captured_figures[0].axes if any(line.get_linestyle() == "--" for line in ax.lines)]
+    assert len(dashed) == 6
