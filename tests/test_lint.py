@@ -15,7 +15,7 @@ def test_ruff_check_is_clean():
     ruff = str(local) if local.exists() else shutil.which("ruff")
     assert ruff, "ruff is not installed: pip install -e '.[test]'"
     r = subprocess.run(
-        [ruff, "check", "ava_drake", "diagrams", "mpc", "hardware_interface", "tests", "benchmarks"],
+        [ruff, "check", "ava_drake", "diagrams", "mpc", "hardware_interface", "tests", "benchmarks", "notebooks"],
         cwd=REPO,
         capture_output=True,
         text=True,
