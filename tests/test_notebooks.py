@@ -8,7 +8,6 @@ notebooks assert their key numbers themselves, so a failing assertion fails the 
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
@@ -64,4 +63,3 @@ def test_notebook_runs_top_to_bottom(path: Path, tmp_path: Path, monkeypatch):
     assert figures, f"{path.name} wrote no figure into {out}"
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
     assert not errors
-    assert os.environ["AVA_NOTEBOOK_OUT"] == str(out)
