@@ -6,8 +6,11 @@ tolerates k failures loses control when more than k fail:
     P_loss(n, k, p) = 1 − Σ_{j=0..k} C(n, j) p^j (1 − p)^(n−j).
 
 The paper's Remark 8 is k = 0, n = 3: P(f2) = 1 − (1 − P(f1))³ (0.01 → 0.029701). Which k an
-assembly tolerates follows from its geometry: after removing j sub-aircraft, full 6-DoF control
-needs rank(N) = 6 for every choice of the j removed (:func:`tolerated_failures`).
+assembly tolerates follows from its geometry and its limits (:func:`tolerated_failures`): after
+removing j sub-aircraft, for every choice of the j removed, the rest must still reach the hover
+wrench and push it some way in every direction within their thrust limits and joint cones
+(:func:`ava_drake.limits.control_margin`). rank(N) = 6 alone (``criterion="rank"``) is necessary
+but optimistic: thrusts are one-sided.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from math import comb
 
 import numpy as np
 
+from .limits import control_margin
 from .params import Assembly
 
 __all__ = ["loss_probability", "tolerated_failures"]
@@ -34,15 +38,27 @@ def loss_probability(n: int, p: float | np.ndarray, tolerated: int = 0) -> float
     return float(out) if out.ndim == 0 else out
 
 
-def tolerated_failures(assembly: Assembly) -> int:
-    """The largest k such that losing ANY k sub-aircraft leaves rank(N) = 6 (full 6-DoF control)."""
+def tolerated_failures(assembly: Assembly, criterion: str = "margin", min_margin: float = 0.05) -> int:
+    """The largest k such that losing ANY k sub-aircraft leaves 6-DoF control.
+
+    ``criterion="margin"`` (default): every :func:`~ava_drake.limits.control_margin` of the
+    remaining vehicles is at least ``min_margin`` (a fraction of the weight W in force and of
+    W·ℓ in torque). ``criterion="rank"``: rank(N) = 6 only, ignoring the limits.
+    """
+    if criterion not in ("margin", "rank"):
+        raise ValueError(f"criterion '{criterion}': choose 'margin' or 'rank'")
     n = assembly.n
-    N = assembly.N
     k = 0
     for j in range(1, n):
         for lost in combinations(range(n), j):
-            keep = [c for i in range(n) if i not in lost for c in range(3 * i, 3 * i + 3)]
-            if np.linalg.matrix_rank(N[:, keep], tol=1e-9) < 6:
+            avail = np.ones(n)
+            avail[list(lost)] = 0.0
+            if criterion == "rank":
+                keep = np.repeat(avail > 0.5, 3)
+                ok = np.linalg.matrix_rank(assembly.N[:, keep], tol=1e-9) == 6
+            else:
+                ok = control_margin(assembly, avail).min() >= min_margin
+            if not ok:
                 return k
         k = j
     return k

@@ -129,8 +129,14 @@ def settling_time(t: np.ndarray, err: np.ndarray, bound: float) -> float:
     return float(t[k]) if k < len(t) else math.inf
 
 
-def summarize(log: dict[str, np.ndarray], assembly: Any = None) -> dict[str, Any]:
-    """RMS / max errors over the run and its last 20 %, final errors, limit counts."""
+def summarize(log: dict[str, np.ndarray], assembly: Any = None, failures: Any = ()) -> dict[str, Any]:
+    """RMS / max errors over the run and its last 20 %, final errors, limit counts.
+
+    The limit counts (``cone_violation_samples``, ``thrust_saturation_samples``: samples × sub-aircraft
+    with the tilt past the joint cone, or the thrust command outside [T_min, T_max]) leave out a
+    sub-aircraft from its failure time on (``failures``: the scenario's :class:`Failure` list): a dead
+    vehicle's zero command or limp tilt is not a limit the allocator broke.
+    """
     e_p, e_R = tracking_errors(log)
     K = len(log["t"])
     k0 = int(math.floor(0.8 * K))
@@ -155,11 +161,19 @@ def summarize(log: dict[str, np.ndarray], assembly: Any = None) -> dict[str, Any
         "thrust_min_N": float(log["thrust"].min()),
     }
     if assembly is not None:
+        ids = [s.node_id for s in assembly.subs]
+        alive = np.ones_like(log["tilt"], dtype=bool)
+        for f in failures:
+            alive[log["t"] >= f.time, ids.index(f.node_id)] = False
         cone = np.array([s.cone_half_angle for s in assembly.subs])
-        out["cone_violation_samples"] = int(np.sum(log["tilt"] > cone[None, :]))
+        tilt = log["tilt"]
+        out["max_tilt_deg"] = float(np.degrees(np.max(np.where(alive, tilt, 0.0))))
+        out["cone_violation_samples"] = int(np.sum((tilt > cone[None, :]) & alive))
         tcmd = log["thrust_command"]
         out["thrust_saturation_samples"] = int(
-            np.sum((tcmd > assembly.thrust_max[None, :] + 1e-9) | (tcmd < assembly.thrust_min[None, :] - 1e-9))
+            np.sum(
+                ((tcmd > assembly.thrust_max[None, :] + 1e-9) | (tcmd < assembly.thrust_min[None, :] - 1e-9)) & alive
+            )
         )
     return out
 
@@ -215,7 +229,7 @@ def _run(
             break
     wall = time.perf_counter() - wall0
     log = ava.recorder.log() if ava.recorder is not None else {}
-    summary = summarize(log, ava.plant_assembly) if log else {}
+    summary = summarize(log, ava.plant_assembly, scenario.failures) if log else {}
     summary.update({"wall_time_s": wall, "sim_time_s": t, "realtime_factor": t / wall if wall > 0 else math.inf})
     summary["status"] = monitor.status.name
     msg = monitor.message or f"completed {t:.2f} s"

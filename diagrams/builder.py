@@ -34,6 +34,7 @@ from pydrake.systems.primitives import Demultiplexer, Multiplexer
 
 from ava_drake.errors import AvaInputError
 from ava_drake.params import Assembly
+from ava_drake.reliability import tolerated_failures
 from ava_drake.rotations import quat_to_rotmat, rotmat_to_quat
 from ava_drake.scenarios import Scenario
 from ava_drake.state import Q, sub_state
@@ -65,6 +66,7 @@ class PlantPorts:
     systems: dict[str, Any] = field(default_factory=dict)
     true_payload_state: OutputPort | None = None  # 13: the plant's own state when it differs from payload_state
     closers: list[Callable[[], None]] = field(default_factory=list)  # called by AvaDiagram.close()
+    link_health: OutputPort | None = None  # n: 1 while a node's telemetry is fresh (the CAN bridge)
 
 
 def _tlc_factory(asm: Assembly, scenario: Scenario) -> LeafSystem:
@@ -231,10 +233,17 @@ def build_diagram(
     alloc = builder.AddNamedSystem("allocator", ALLOCATORS[allocator](ctrl_asm))
     builder.Connect(measured, ctrl.GetInputPort("payload_state"))
     reference = ref.GetOutputPort("reference")
-    if scenario.failures and scenario.reallocate:
-        # the controller side learns of each loss (after its detection delay), removes the lost
-        # sub-aircraft from N, and drops to a safe-mode descent if 6-DoF control is gone
+    # A stale CAN link removes its node from N only where the others can fly without it (a control margin
+    # after any one loss, ava_drake.reliability.tolerated_failures): a node that lost its link still flies
+    # (PX4 holds level at hover thrust), so for n = 3 keeping it in N is better than a safe mode.
+    link = ports.link_health if ports.link_health is not None and tolerated_failures(ctrl_asm) >= 1 else None
+    if (scenario.failures or link is not None) and scenario.reallocate:
+        # the controller side learns of each loss (after its detection delay, or from a stale CAN link),
+        # removes the lost sub-aircraft from N, and drops to a safe-mode descent if 6-DoF control is gone
         monitor = builder.AddNamedSystem("failure_monitor", FailureMonitor(ctrl_asm, scenario.failures))
+        if link is not None:
+            builder.Connect(link, monitor.GetInputPort("link_health"))
+            builder.Connect(monitor.GetOutputPort("held_thrust"), alloc.GetInputPort("held_thrust"))
         builder.Connect(monitor.GetOutputPort("sub_available"), alloc.GetInputPort("sub_available"))
         safe = builder.AddNamedSystem("safe_mode", SafeModeReference(ctrl_asm))
         builder.Connect(reference, safe.GetInputPort("reference"))

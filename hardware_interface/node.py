@@ -12,6 +12,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from ava_drake.params import Assembly
 from ava_drake.rotations import quat_to_rotmat, rotmat_to_quat, rotmat_to_rpy, rpy_to_rotmat
+from ava_drake.systems.faults import COM_OF_LOSS_T, FAILSAFE_THRUST_FRACTION, HOLD_THRUST_FRACTION
 
 from .protocol import Codec, CounterTracker, ProtocolError, RejectCounter, Setpoint
 
@@ -67,7 +68,7 @@ class NodeEmulator(LeafSystem):
         period: float = 1.0 / 256.0,
         telemetry_period: float = 1.0 / 256.0,
         hold_after: float | None = None,
-        failsafe_after: float = 1.0,
+        failsafe_after: float = COM_OF_LOSS_T,
         hover_thrust: float | None = None,
         restart_times: list[float] | None = None,
     ):
@@ -167,7 +168,7 @@ class NodeEmulator(LeafSystem):
                 q = self._state_port.Eval(context)[0:4]
                 yaw = rotmat_to_rpy(quat_to_rotmat(q))[2]
                 x[_Q] = rotmat_to_quat(rpy_to_rotmat(np.array([0.0, 0.0, yaw])))
-                x[_T] = self.hover if new == NodeMode.HOLD else 0.85 * self.hover
+                x[_T] = self.hover * (HOLD_THRUST_FRACTION if new == NodeMode.HOLD else FAILSAFE_THRUST_FRACTION)
         if new != mode:
             self.mode_log.append((t, new))
         x[_MODE] = float(new)

@@ -140,6 +140,7 @@ def add_can_plant(
             torque=None,
             systems={"bridge": bridge, "bus": bus},
             closers=closers,
+            link_health=bridge.GetOutputPort("link_health"),
         )
 
     # ---- SIL plant side: one bus handle per emulated node on the same virtual channel
@@ -174,6 +175,7 @@ def add_can_plant(
         systems=systems,
         true_payload_state=sim.payload_state,
         closers=closers,
+        link_health=bridge.GetOutputPort("link_health"),
     )
 
 

@@ -294,3 +294,36 @@ def test_can_sil_cli_bad_input_is_one_line():
                            text=True, env=env, timeout=120)  # fmt: skip
         lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
         assert r.returncode == 2 and len(lines) == 1 and fragment in lines[0], r.stderr
+
+
+def test_a_stale_link_takes_its_node_out_of_the_allocation_where_the_rest_can_fly():
+    """tetra4 (tolerates one loss) over the bus: node 3's frames vanish both ways from 2 s. The bridge marks its
+    link lost 0.1 s later and the failure monitor takes it out of N. It still flies what PX4 flies on setpoint
+    loss — level at its hover share, then 85 % of it after COM_OF_LOSS_T = 1 s — so the allocator commands it
+    exactly that (in case it still hears) and takes that wrench off the other three's task. Measured: errors
+    after the loss 0.049 m and 2.0 deg, as without the fault. On the prototype (n = 3) a stale link does not
+    reallocate (no margin without it): see the tests above."""
+    from conftest import ASSEMBLIES
+
+    tetra = load_assembly(str(ASSEMBLIES / "tetra4.yaml"))
+    spec, _ = parse_faults(["outage=2:6:3"])
+    r = run_sil(tetra, load_scenario("hover"), "tlc", duration=6.0, faults=spec)
+    assert r.status is ExitStatus.COMPLETE, r.message
+    assert r.can["bridge"]["link_losses"] >= 1  # node 3 (a loaded machine can starve the Notifier thread briefly)
+    t, cmd = r.log["t"], r.log["thrust_command"]
+    k3 = [s.node_id for s in tetra.subs].index(3)
+    hover = tetra.m_t * tetra.gravity / tetra.n
+    held = np.isclose(cmd[:, k3], hover, atol=1e-9) & (t > 1.0)
+    t_out = t[np.argmax(held)]
+    assert 2.1 - 2 * PERIOD <= t_out <= 2.1 + 4 * PERIOD
+    t_fs = t[np.argmax(np.isclose(cmd[:, k3], 0.85 * hover, atol=1e-9) & (t > 1.0))]
+    assert np.all(held[(t >= t_out) & (t < t_fs)])
+    assert abs(t_fs - (t_out + 0.9)) <= 2 * PERIOD  # COM_OF_LOSS_T after the last setpoint it heard
+    e_p, e_R = tracking_errors(r.log)
+    after = t >= 2.0
+    assert e_p[after].max() < 0.08 and e_R[after].max() < 3.0
+    names = [s.get_name() for s in r.ava.diagram.GetSystems()]
+    assert "failure_monitor" in names
+    assert "failure_monitor" not in [
+        s.get_name() for s in sil("hover", 5.0, "outage=2:3:1 recv-only").ava.diagram.GetSystems()
+    ]

@@ -25,9 +25,19 @@ def test_tolerating_one_failure():
 
 
 def test_which_failures_the_geometry_tolerates():
-    assert tolerated_failures(load_assembly("prototype")) == 0  # 2 joints left: rank(N) = 5
-    assert tolerated_failures(load_assembly(str(ASSEMBLIES / "quad4.yaml"))) == 1
-    assert tolerated_failures(load_assembly(str(ASSEMBLIES / "hex6.yaml"))) == 3  # any 3 of 6 stay non-collinear
+    """By rank alone (limits ignored) and by the control margin within thrust limits and joint cones."""
+    expected = {  # name: (rank criterion, margin criterion)
+        "prototype": (0, 0),  # 2 joints left: rank(N) = 5
+        "quad4": (1, 0),  # square: the 40 N neighbours of a lost corner cannot carry 81.6 N, and its COM is on an edge
+        "tetra4": (1, 1),  # tetrahedron: a fifth of the weight to spare after any one loss
+        "hex6": (3, 1),  # any 3 of 6 stay non-collinear, but after some 2 losses the COM is outside the rest's reach
+    }
+    for name, (by_rank, by_margin) in expected.items():
+        asm = load_assembly(name if name == "prototype" else str(ASSEMBLIES / f"{name}.yaml"))
+        assert tolerated_failures(asm, "rank") == by_rank, name
+        assert tolerated_failures(asm) == by_margin, name
+    with pytest.raises(ValueError, match="criterion 'volume': choose 'margin' or 'rank'"):
+        tolerated_failures(load_assembly("prototype"), "volume")
 
 
 def test_bad_arguments():

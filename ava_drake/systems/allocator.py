@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
@@ -20,6 +22,29 @@ def active_pinv(N: np.ndarray, available: np.ndarray, cache: dict[bytes, np.ndar
         mask = np.repeat(np.asarray(available) > 0.5, 3)
         cache[key] = np.linalg.pinv(N * mask[None, :]) * mask[:, None]
     return cache[key]
+
+
+def held_wrench(N: np.ndarray, held: np.ndarray, R_WP: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The wrench (F1) that link-lost nodes holding ``held`` N level in world make, and their Y_i [n,3] (F1)."""
+    Y = np.outer(held, R_WP.T[:, 2])  # level: thrust along world z, in the payload frame
+    return N @ Y.reshape(-1), Y
+
+
+def level_setpoint(R_WP: np.ndarray, heading: float) -> np.ndarray:
+    """q_WB_d level in world at the payload's heading turned by ``heading`` (rad): what PX4's hold flies."""
+    x = R_WP[:, 0] + 0.0
+    yaw = math.atan2(x[1], x[0]) + heading
+    return rotmat_to_quat(
+        np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0, 0, 1.0]])
+    )
+
+
+def apply_held(
+    T: np.ndarray, q: np.ndarray, Y: np.ndarray, held: np.ndarray, Y_held: np.ndarray, R_WP: np.ndarray, headings
+) -> None:
+    """In place: a link-lost node is commanded what it holds anyway (level, its held thrust), in case it hears."""
+    for i in np.nonzero(held > 0.0)[0]:
+        T[i], Y[i], q[i] = held[i], Y_held[i], level_setpoint(R_WP, headings[i])
 
 
 def thrust_vectors_to_setpoints(
@@ -69,6 +94,8 @@ class PseudoInverseAllocator(LeafSystem):
       - ``sub_available`` (n): 1 for a working sub-aircraft, 0 for a lost one, optional (all 1).
         A lost one is removed from N (its columns zeroed) and the rest reallocate with the
         pseudo-inverse of the remaining N; if their rank is below 6 that is the least-squares wrench.
+      - ``held_thrust`` (n): N, what a link-lost node holds level in world (``FailureMonitor``),
+        optional (all 0). Its wrench is taken off the others' task and the node is commanded the same.
 
     Output ports:
       - ``thrust_command`` (n): T_i, N.
@@ -84,6 +111,7 @@ class PseudoInverseAllocator(LeafSystem):
         self._u_port = self.DeclareVectorInputPort("wrench_command", 6)
         self._x_port = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
         self._avail_port = self.DeclareVectorInputPort("sub_available", self._n)
+        self._held_port = self.DeclareVectorInputPort("held_thrust", self._n)
         self._N = assembly.N.copy()
         self._pinv_cache: dict[bytes, np.ndarray] = {}
         self._memo_key: tuple[bytes, bytes] | None = None
@@ -98,21 +126,32 @@ class PseudoInverseAllocator(LeafSystem):
         return active_pinv(self._N, avail, self._pinv_cache)
 
     def allocate(
-        self, u: np.ndarray, R_WP: np.ndarray, avail: np.ndarray | None = None
+        self, u: np.ndarray, R_WP: np.ndarray, avail: np.ndarray | None = None, held: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(T [n], q_WB_d [n,4], Ȳ [n,3]) for wrench ``u`` (F1) and payload attitude ``R_WP``."""
+        if held is not None and held.any():
+            u_held, Y_held = held_wrench(self._N, held, R_WP)
+            u = u - u_held
         Y = (self._pinv(avail) @ u).reshape(self._n, 3)
         T, R_d = thrust_vectors_to_setpoints(Y, R_WP, self._headings)
         q = np.array([rotmat_to_quat(R) for R in R_d])
+        if held is not None and held.any():
+            apply_held(T, q, Y, held, Y_held, R_WP, self._headings)
         return T, q, Y
 
     def _setpoints(self, context):
         u = self._u_port.Eval(context)
         q = self._x_port.Eval(context)[Q]
         avail = self._avail_port.Eval(context) if self._avail_port.HasValue(context) else None
-        key = (u.tobytes(), q.tobytes(), None if avail is None else avail.tobytes())
+        held = self._held_port.Eval(context) if self._held_port.HasValue(context) else None
+        key = (
+            u.tobytes(),
+            q.tobytes(),
+            None if avail is None else avail.tobytes(),
+            None if held is None else held.tobytes(),
+        )
         if key != self._memo_key:  # the outputs are a pure function of the inputs: compute once
-            self._memo_key, self._memo = key, self.allocate(u, quat_to_rotmat(q), avail)
+            self._memo_key, self._memo = key, self.allocate(u, quat_to_rotmat(q), avail, held)
         return self._memo
 
     def _calc_thrust(self, context, output):
@@ -135,11 +174,15 @@ class BoundedAllocator(LeafSystem):
                                               tilt ≤ joint cone}, ``ava_drake.limits``), Y_i,z ≥ T_min,
 
     with the cones narrowed by ``cone_margin`` (2° by default: the PX4 attitude loop overshoots a
-    commanded tilt by a few degrees), W = diag(I, I/ℓ²) (ℓ the mean joint distance from the COM,
-    so torque errors weigh like
-    force errors at the joints) and a small ε: when u is feasible the wrench is met exactly and
-    the null space of N (dimension 3n − 6) picks thrust vectors inside the limits; when it is not,
-    the wrench error is least squares within the limits. If OSQP does not report ``solved`` the
+    commanded tilt by a few degrees), W = diag(I, ρ I/ℓ²) (ℓ the mean joint distance from the COM,
+    so that with ρ = 1 torque errors weigh like force errors at the joints) and a small ε: when u is
+    feasible the wrench is met exactly and the null space of N (dimension 3n − 6) picks thrust
+    vectors inside the limits; when it is not, the wrench error is least squares within the limits.
+    ``torque_priority`` ρ (100 by default) puts the torque first when both cannot be met, as PX4's
+    mixer puts roll and pitch before collective thrust: a platform that loses attitude loses its
+    force direction too (measured on tetra4 losing a vehicle with the joint stops on: ρ = 1 flips
+    it and runs away, ρ = 30, 100 and 300 recover with a largest attitude error of 20.5°, 19.2° and
+    17.4°). If OSQP does not report ``solved`` the
     pseudo-inverse allocation is used instead and counted (:attr:`fallbacks`).
 
     Lost sub-aircraft (``sub_available`` = 0) are removed: their Y_i is fixed at 0 and the rest
@@ -150,13 +193,19 @@ class BoundedAllocator(LeafSystem):
       - ``wrench_command`` (6): u_0d = (F_0d in N, tau_0d in N·m), F1, required.
       - ``payload_state`` (13): measured payload state (only R_WP is used), required.
       - ``sub_available`` (n): 1 for a working sub-aircraft, 0 for a lost one; optional (all 1).
+      - ``held_thrust`` (n): N, what a link-lost node holds (as :class:`PseudoInverseAllocator`), optional.
 
     Output ports: ``thrust_command`` (n, N), ``attitude_command`` (4n), ``thrust_vectors`` (3n, N, F1),
     as :class:`PseudoInverseAllocator`.
     """
 
     def __init__(
-        self, assembly: Assembly, epsilon: float = 1e-6, max_iter: int = 4000, cone_margin: float = np.radians(2.0)
+        self,
+        assembly: Assembly,
+        epsilon: float = 1e-6,
+        max_iter: int = 4000,
+        cone_margin: float = np.radians(2.0),
+        torque_priority: float = 100.0,
     ):
         import osqp
         import scipy.sparse as sp
@@ -169,7 +218,7 @@ class BoundedAllocator(LeafSystem):
         self._N = assembly.N.copy()
         self._headings = np.array([s.heading for s in assembly.subs])
         ell = float(np.mean(np.linalg.norm(assembly.l_P, axis=1)))
-        self._W = np.diag([1.0, 1.0, 1.0] + [1.0 / ell**2] * 3)
+        self._W = np.diag([1.0, 1.0, 1.0] + [torque_priority / ell**2] * 3)
         P = self._N.T @ self._W @ self._N + epsilon * np.eye(3 * n)
         rows, lo, hi, tmin_rows = [], [], [], []
         for i, s in enumerate(assembly.subs):
@@ -194,6 +243,7 @@ class BoundedAllocator(LeafSystem):
         self._lo = np.concatenate([lo, np.full(3 * n, -np.inf)])
         self._hi = np.concatenate([hi, np.full(3 * n, np.inf)])
         self._thrust_min = np.array([s.thrust_min for s in assembly.subs])
+        self._thrust_max = np.array([s.thrust_max for s in assembly.subs])
         self._solver = osqp.OSQP()
         self._solver.setup(
             sp.csc_matrix(np.triu(P)), np.zeros(3 * n), sp.csc_matrix(A), self._lo.copy(), self._hi.copy(),
@@ -208,6 +258,7 @@ class BoundedAllocator(LeafSystem):
         self._u_port = self.DeclareVectorInputPort("wrench_command", 6)
         self._x_port = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
         self._avail_port = self.DeclareVectorInputPort("sub_available", n)
+        self._held_port = self.DeclareVectorInputPort("held_thrust", n)
         self.DeclareVectorOutputPort("thrust_command", n, lambda c, o: o.SetFromVector(self._setpoints(c)[0]))
         self.DeclareVectorOutputPort(
             "attitude_command", 4 * n, lambda c, o: o.SetFromVector(self._setpoints(c)[1].reshape(-1))
@@ -244,10 +295,16 @@ class BoundedAllocator(LeafSystem):
         u = self._u_port.Eval(context)
         q = self._x_port.Eval(context)[Q]
         avail = self._avail_port.Eval(context) if self._avail_port.HasValue(context) else np.ones(self._n)
-        key = (u.tobytes(), q.tobytes(), avail.tobytes())
+        held = self._held_port.Eval(context) if self._held_port.HasValue(context) else np.zeros(self._n)
+        key = (u.tobytes(), q.tobytes(), avail.tobytes(), held.tobytes())
         if key != self._memo_key:
-            Y = self.allocate_vectors(u, avail)
-            T, R_d = thrust_vectors_to_setpoints(Y, quat_to_rotmat(q), self._headings)
-            T = np.where(avail > 0.5, T, 0.0)
-            self._memo_key, self._memo = key, (T, np.array([rotmat_to_quat(R) for R in R_d]), Y)
+            R_WP = quat_to_rotmat(q)
+            u_held, Y_held = held_wrench(self._N, held, R_WP)
+            Y = self.allocate_vectors(u - u_held, avail)
+            T, R_d = thrust_vectors_to_setpoints(Y, R_WP, self._headings)
+            # OSQP meets the polytope to its tolerance (1e-5): keep the magnitudes exactly inside the limits
+            T = np.where(avail > 0.5, np.clip(T, self._thrust_min, self._thrust_max), 0.0)
+            qd = np.array([rotmat_to_quat(R) for R in R_d])
+            apply_held(T, qd, Y, held, Y_held, R_WP, self._headings)
+            self._memo_key, self._memo = key, (T, qd, Y)
         return self._memo

@@ -9,29 +9,76 @@ from ..params import Assembly
 from ..rotations import quat_to_rotmat, rotmat_to_quat, rotmat_to_rpy, rpy_to_rotmat
 from ..state import PAYLOAD_STATE_SIZE, REFERENCE_SIZE, P, Q
 
+# What a PX4 node does when its setpoints stop (offboard loss, DESIGN.md §5; the SIL's NodeEmulator does the same):
+HOLD_THRUST_FRACTION = 1.0  # of its hover share m_t g / n, level, until COM_OF_LOSS_T
+FAILSAFE_THRUST_FRACTION = 0.85  # of its hover share, level, after COM_OF_LOSS_T: a slow sink
+COM_OF_LOSS_T = 1.0  # s, PX4's offboard-loss timeout before the failsafe action
+
 
 class FailureMonitor(LeafSystem):
-    """Availability of each sub-aircraft as the controller side learns it (simulation: the scenario's
-    failure times plus their detection delays; on hardware the CAN bridge's ``link_health``).
+    """Availability of each sub-aircraft as the controller side learns it: the scenario's failure
+    times plus their detection delays (simulation), and, when connected, the CAN bridge's
+    ``link_health`` (a node whose telemetry has gone stale is lost).
 
-    Input ports: none.
+    A node not heard from yet is given ``link_grace`` seconds from the start before it counts as
+    lost (the bridge reports 0 until its first telemetry frame arrives). The output follows the
+    link: a node whose telemetry comes back is used again.
+
+    A node that lost its link still flies: PX4 holds it level at its hover share of the thrust,
+    then after ``COM_OF_LOSS_T`` sinks at 85 % of it. ``held_thrust`` reports that expected thrust
+    (the allocators command the same to the node, in case it still hears them, and take its
+    wrench off the others' task); a motor failure holds nothing.
+
+    Input ports:
+      - ``link_health`` (n): 1 while a node's telemetry is fresh, 0 once stale; optional (all 1).
 
     Output ports:
       - ``sub_available`` (n): 1 while a sub-aircraft is believed to work, 0 once its loss is detected.
+      - ``held_thrust`` (n): N, the thrust a link-lost node is expected to hold (level, world), else 0.
     """
 
-    def __init__(self, assembly: Assembly, failures: tuple = ()):
+    def __init__(self, assembly: Assembly, failures: tuple = (), link_grace: float = 0.5, link_timeout: float = 0.1):
         super().__init__()
+        n = assembly.n
         ids = [s.node_id for s in assembly.subs]
-        self._detect = np.full(assembly.n, np.inf)
+        self._detect = np.full(n, np.inf)
         for f in failures:
             self._detect[ids.index(f.node_id)] = f.time + f.detection_delay
+        self._grace = float(link_grace)  # s
+        self._timeout = float(link_timeout)  # s, the bridge's telemetry timeout (a loss is seen this late)
+        self._hover = assembly.m_t * assembly.gravity / n  # N
+        self._link = self.DeclareVectorInputPort("link_health", n)
+        self._lost_since = self.DeclareDiscreteState(BasicVector(np.full(n, np.inf)))  # s, link loss seen
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / 256.0, 0.0, self._update)
         self.DeclareVectorOutputPort(
-            "sub_available", assembly.n, self._calc, prerequisites_of_calc={self.time_ticket()}
+            "sub_available", n, self._calc, prerequisites_of_calc={self.time_ticket(), self.all_input_ports_ticket()}
+        )
+        self.DeclareVectorOutputPort(
+            "held_thrust", n, self._calc_held, prerequisites_of_calc={self.time_ticket(), self.all_input_ports_ticket()}
         )
 
+    def _link_lost(self, context) -> np.ndarray:
+        if not self._link.HasValue(context) or context.get_time() < self._grace:
+            return np.zeros(self._detect.shape, dtype=bool)
+        return self._link.Eval(context) <= 0.5
+
+    def _update(self, context, discrete_state) -> None:
+        since = context.get_discrete_state(self._lost_since).get_value().copy()
+        lost = self._link_lost(context)
+        since[~lost] = np.inf
+        since[lost & ~np.isfinite(since)] = context.get_time()
+        discrete_state.get_mutable_vector(self._lost_since).SetFromVector(since)
+
     def _calc(self, context, output) -> None:
-        output.SetFromVector((context.get_time() < self._detect).astype(float))
+        output.SetFromVector(((context.get_time() < self._detect) & ~self._link_lost(context)).astype(float))
+
+    def _calc_held(self, context, output) -> None:
+        t = context.get_time()
+        since = context.get_discrete_state(self._lost_since).get_value()
+        held = np.where(self._link_lost(context) & (t < self._detect), HOLD_THRUST_FRACTION * self._hover, 0.0)
+        # PX4 counts COM_OF_LOSS_T from its last setpoint, about one bridge timeout before the loss was seen
+        held = np.where(t - since > COM_OF_LOSS_T - self._timeout, FAILSAFE_THRUST_FRACTION * self._hover, held)
+        output.SetFromVector(np.where(self._link_lost(context) & (t < self._detect), held, 0.0))
 
 
 def full_rank(assembly: Assembly, available: np.ndarray) -> bool:

@@ -1,0 +1,16 @@
+# Four quadrotors on the vertices of a regular tetrahedron around the payload's COM: a space frame
+# (edge 1.41 m) that keeps full 6-DoF control, with margin, after losing any one of them.
+# A planar square cannot: after a corner is lost the COM lies on the edge of the remaining triangle
+# (see configs/assemblies/quad4-ft.yaml and ava_drake.limits.control_margin). Rotor-wash interaction
+# between the upper and lower vehicles is not modelled.
+base: prototype
+name: tetra4
+description: Four F450 quadrotors at the vertices of a tetrahedron (tolerates losing any one)
+payload:
+  mass: 2.5                         # kg, assumed: platform plus a 1 m cube-diagonal space frame
+  inertia: [0.30, 0.30, 0.30]       # kg m^2, assumed
+sub_aircraft:
+  - {name: t1, node_id: 1, position: [0.5, 0.5, 0.5]}      # m, payload frame
+  - {name: t2, node_id: 2, position: [-0.5, 0.5, -0.5]}    # m
+  - {name: t3, node_id: 3, position: [-0.5, -0.5, 0.5]}    # m
+  - {name: t4, node_id: 4, position: [0.5, -0.5, -0.5]}    # m
