@@ -235,6 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
     _add_sim(sub)
     _add_compare(sub)
+    from .reliability import add_faults_parser
+
+    add_faults_parser(sub)
     from hardware_interface.busload import add_can_parser
     from hardware_interface.sil import add_dbc_parser, add_sil_parser
 
@@ -255,6 +258,10 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_sim(args)
         if args.command == "compare":
             return cmd_compare(args)
+        if args.command == "faults":
+            from .reliability import cmd_faults
+
+            return cmd_faults(args)
         if args.command == "can":
             from hardware_interface.busload import cmd_can
 

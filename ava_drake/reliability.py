@@ -15,15 +15,18 @@ but optimistic: thrusts are one-sided.
 
 from __future__ import annotations
 
+import argparse
 from itertools import combinations
 from math import comb
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .limits import control_margin
 from .params import Assembly
 
-__all__ = ["loss_probability", "tolerated_failures"]
+__all__ = ["fault_report", "loss_probability", "tolerated_failures"]
 
 
 def loss_probability(n: int, p: float | np.ndarray, tolerated: int = 0) -> float | np.ndarray:
@@ -62,3 +65,70 @@ def tolerated_failures(assembly: Assembly, criterion: str = "margin", min_margin
                 return k
         k = j
     return k
+
+
+_DIRECTIONS = ["+Fx", "-Fx", "+Fy", "-Fy", "+Fz", "-Fz", "+tau_x", "-tau_x", "+tau_y", "-tau_y", "+tau_z", "-tau_z"]
+
+
+def fault_report(assembly: Assembly, p: float = 0.01, min_margin: float = 0.05) -> list[str]:
+    """Lines for ``ava faults``: the control margin with all vehicles and after each single loss,
+    the failures tolerated (by margin and by rank) and the loss-of-control probability at ``p``."""
+    n = assembly.n
+    lines = [
+        f"assembly {assembly.name} (n = {n}), weight W = {assembly.m_t * assembly.gravity:.1f} N",
+        f"control margin (fraction of W and W·l; a loss is tolerated at >= {min_margin:g}):",
+    ]
+
+    def row(label: str, avail: np.ndarray) -> str:
+        m = control_margin(assembly, avail)
+        k = int(np.argmin(m))
+        if not np.isfinite(m[k]) or m[k] < 0:
+            return f"  {label:<28} {'cannot hover':>12}"
+        return f"  {label:<28} {m[k]:>12.3f}   weakest: {_DIRECTIONS[k]}"
+
+    lines.append(row("all available", np.ones(n)))
+    for i, s in enumerate(assembly.subs):
+        avail = np.ones(n)
+        avail[i] = 0.0
+        lines.append(row(f"without {s.name} (node {s.node_id})", avail))
+    k = tolerated_failures(assembly, min_margin=min_margin)
+    lines.append(f"tolerated failures: {k} (by rank alone: {tolerated_failures(assembly, 'rank')})")
+    lines.append(
+        f"P(loss of control) at p = {p:g} per autopilot: {loss_probability(n, p, k):.3g} tolerating {k}; "
+        f"{loss_probability(n, p, 0):.3g} tolerating none"
+    )
+    return lines
+
+
+def add_faults_parser(sub: Any) -> None:
+    """``ava faults``: what an assembly's geometry and limits tolerate (see :func:`fault_report`)."""
+    from .cli import positive_float
+
+    p = sub.add_parser(
+        "faults",
+        help="control margins after each loss, tolerated failures, reliability",
+        description="Control margin of an assembly with all vehicles and after each single loss; reliability.",
+    )
+    p.add_argument("--assembly", default="prototype", help="built-in name or YAML file (default: prototype)")
+    p.add_argument("--p", type=float, default=0.01, help="failure probability of one autopilot (default 0.01)")
+    p.add_argument("--min-margin", type=positive_float, default=0.05, help="margin a loss must leave (default 0.05)")
+    p.add_argument("--plot", type=Path, metavar="OUT.png", help="plot loss probability against p")
+
+
+def cmd_faults(args: argparse.Namespace) -> int:
+    from .errors import AvaInputError
+    from .params import load_assembly
+    from .plotting import plot_reliability
+
+    if not 0.0 <= args.p <= 1.0:
+        raise AvaInputError(f"--p {args.p}: a probability must be in [0, 1]")
+    asm = load_assembly(args.assembly)
+    print("\n".join(fault_report(asm, args.p, args.min_margin)))
+    if args.plot:
+        k = tolerated_failures(asm, min_margin=args.min_margin)
+        curves = {f"{asm.name}, n = {asm.n}, none tolerated": (asm.n, 0)}
+        if k:
+            curves[f"{asm.name}, n = {asm.n}, {k} tolerated"] = (asm.n, k)
+        curves.setdefault("prototype, n = 3, none tolerated (Remark 8)", (3, 0))
+        print(f"wrote {plot_reliability(curves, args.plot)}")
+    return 0

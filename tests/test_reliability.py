@@ -48,3 +48,20 @@ def test_bad_arguments():
 def test_reliability_plot(tmp_path):
     p = plot_reliability({"n = 3, none tolerated": (3, 0), "n = 4, one tolerated": (4, 1)}, tmp_path / "fig16.png")
     assert p.stat().st_size > 20_000
+
+
+def test_ava_faults_reports_margins_and_reliability(capsys, tmp_path):
+    from ava_drake.cli import main
+
+    assert main(["faults", "--assembly", str(ASSEMBLIES / "tetra4.yaml"), "--plot", str(tmp_path / "r.png")]) == 0
+    out = capsys.readouterr().out.splitlines()
+    rows = [line.split() for line in out if line.strip().startswith("without")]
+    assert len(rows) == 4 and all(0.2 < float(r[4]) < 0.25 for r in rows)
+    assert "tolerated failures: 1 (by rank alone: 1)" in out
+    assert f"{loss_probability(4, 0.01, 1):.3g} tolerating 1" in out[-2]
+    assert (tmp_path / "r.png").stat().st_size > 20_000
+    assert main(["faults"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("cannot hover") == 3 and "tolerated failures: 0" in out
+    assert main(["faults", "--p", "2"]) == 2
+    assert capsys.readouterr().err == "ava: error: --p 2.0: a probability must be in [0, 1]\n"

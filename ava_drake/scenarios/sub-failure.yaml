@@ -2,8 +2,9 @@ base: hover
 name: sub-failure
 description: >-
   Hover 1.5 m up; sub-aircraft node 3's motors stop at 4 s and the controller side learns it 0.1 s
-  later (a lost heartbeat/telemetry). With reallocation the lost quadrotor leaves N; with
-  n >= 4 in a general placement 6-DoF control remains, with n = 3 the safe mode descends.
+  later (a lost heartbeat/telemetry). With reallocation the lost quadrotor leaves N; where the rest
+  keep a control margin (tetra4, hex6) 6-DoF control remains; with n = 3 the safe mode engages but
+  no allocation can hold the platform (see ava faults).
 duration: 14.0                  # s
 reference:
   position: {center: [0.0, 0.0, 1.5]}         # m

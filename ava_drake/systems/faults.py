@@ -90,11 +90,17 @@ def full_rank(assembly: Assembly, available: np.ndarray) -> bool:
 class SafeModeReference(LeafSystem):
     """Passes the reference through while 6-DoF control remains; otherwise a controlled descent.
 
-    Once the available sub-aircraft leave rank(N) < 6 (e.g. n = 3 with one lost: the two remaining
-    joints leave the rotation about the line through them without control authority), the
-    reference latches the measured position and heading and descends at ``descent_rate`` (m/s)
-    to ``floor`` (m), level; the allocator's least-squares solution keeps the force and the
-    controllable torques. The mode is latched (no return once engaged).
+    Once the available sub-aircraft leave rank(N) < 6, the reference latches the measured position
+    and heading and descends at ``descent_rate`` (m/s) to ``floor`` (m), level; the allocator gives
+    the least-squares wrench. The mode is latched (no return once engaged).
+
+    What it can and cannot do: with n = 3 and one lost, the torque about the line through the two
+    remaining joints (at h from the COM) is h·F·n, and any thrust inside the joint cones has
+    F·n > 0, so no allocation can stop the platform rotating about that line while it carries any
+    weight (measured on the prototype: the rate grows monotonically and the run stops with
+    ``ANGULAR_RATE_RUNAWAY`` about 1 s after the loss). The mode matters where rank drops but a
+    slow descent is still within reach; tolerating a loss needs a margin after it
+    (:func:`ava_drake.limits.control_margin`).
 
     Input ports:
       - ``reference`` (19): the mission reference, required.
