@@ -126,6 +126,112 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _nonneg_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{s}' is not a whole number") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"'{s}' must be at least 1")
+    return v
+
+
+def _add_campaign(sub: argparse._SubParsersAction) -> None:
+    from .campaign import UNCERTAINTY_KEYS
+
+    p = sub.add_parser(
+        "campaign",
+        help="Monte Carlo campaign: many seeded runs in parallel on Dask",
+        description="Fly every (scenario, seed, controller) on a Dask cluster (a LocalCluster on all cores by "
+        "default); write runs.csv (one row per run), summary.md and errors.png (error distributions). "
+        "Uncertainty keys: " + "; ".join(f"{k}: {v}" for k, v in UNCERTAINTY_KEYS.items()),
+    )
+    p.add_argument("--assembly", default="prototype", help="built-in name or YAML file (default: prototype)")
+    p.add_argument("--scenario", nargs="+", default=["hover"], help="built-in names or YAML files (default: hover)")
+    p.add_argument("--controllers", nargs="+", default=["tlc"], help="default: tlc")
+    p.add_argument("--seeds", type=_nonneg_int, default=10, help="seeds 0..N-1 per scenario (default 10)")
+    p.add_argument("--uncertainty", nargs="*", default=[], metavar="KEY=RANGE", help="e.g. mass=0.8:1.2 com=0.03")
+    p.add_argument("--duration", type=positive_float, help="simulated time per run, s (default: each scenario's)")
+    p.add_argument("--out", type=Path, default=Path("out/campaign"), help="output directory (default out/campaign)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (default: a LocalCluster)")
+    p.add_argument("--workers", type=_nonneg_int, help="LocalCluster worker processes (default: one per core)")
+    p.add_argument("--serial", action="store_true", help="run in this process, without Dask (debugging)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    from diagrams import CONTROLLERS
+
+    from .campaign import default_cluster, format_summary, parse_uncertainty, plan, run_campaign, summarize, write_csv
+    from .params import load_assembly
+    from .scenarios import load_scenario
+
+    unknown = [c for c in args.controllers if c not in CONTROLLERS]
+    if unknown:
+        raise AvaInputError(f"--controllers: unknown '{unknown[0]}'; choose from {', '.join(sorted(CONTROLLERS))}")
+    if args.out.exists() and not args.out.is_dir():
+        raise AvaInputError(f"--out '{args.out}' exists and is not a directory")
+    if args.scheduler and (args.workers or args.serial):
+        raise AvaInputError("--scheduler: the cluster's own workers run the campaign; drop --workers / --serial")
+    unc = parse_uncertainty(args.uncertainty)
+    load_assembly(args.assembly)  # validate everything before the first run
+    for s in args.scenario:
+        load_scenario(s)
+    specs = plan(args.assembly, args.scenario, args.controllers, args.seeds, unc, args.duration)
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(specs), unit="run", disable=True if args.quiet else None)
+
+    def progress(done: int, total: int) -> None:
+        bar.update(done - bar.n)
+
+    import time
+
+    cluster = client = None
+    workers = 1
+    try:
+        if not args.serial:
+            from distributed import Client
+
+            if args.scheduler:
+                try:
+                    client = Client(args.scheduler, timeout="10s")
+                except (OSError, TimeoutError) as e:
+                    raise AvaInputError(f"--scheduler {args.scheduler}: cannot connect ({e})") from None
+            else:
+                cluster = default_cluster(args.workers)
+                client = Client(cluster)
+            workers = max(1, len(client.scheduler_info()["workers"]))
+        wall0 = time.perf_counter()
+        rows = run_campaign(specs, client, progress)
+        wall = time.perf_counter() - wall0
+    finally:
+        bar.close()
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    from .plotting import plot_campaign
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    csv_path = write_csv(args.out / "runs.csv", rows)
+    table = format_summary(summarize(rows))
+    title = f"{len(rows)} runs, {' '.join(args.scenario)}, uncertainty: {unc.describe()}"
+    (args.out / "summary.md").write_text(f"# Campaign\n\n{title}\n\n{table}\n")
+    png = plot_campaign(rows, args.out / "errors.png", title)
+    failed = [r for r in rows if r["status"] != "COMPLETE"]
+    cpu = sum(r["cpu_time_s"] for r in rows if math.isfinite(r.get("cpu_time_s", math.nan)))
+    print(table)
+    print(
+        f"{len(rows)} runs ({len(failed)} failed) on {workers} worker(s) in {wall:.1f} s wall; the runs used "
+        f"{cpu:.1f} s of CPU: {cpu / wall:.2f} cores busy on average ({100 * cpu / wall / workers:.0f} % of {workers})"
+    )
+    for r in failed[:10]:
+        print(f"  {r['scenario']} {r['controller']} seed {r['seed']}: {r['status']}: {r['reason']}")
+    print(f"runs: {csv_path}\nsummary: {args.out / 'summary.md'}\nplot: {png}")
+    return EXIT_OK
+
+
 def _check_out(path: Path | None, suffix: str, what: str) -> None:
     if path is None:
         return
@@ -235,6 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
     _add_sim(sub)
     _add_compare(sub)
+    _add_campaign(sub)
     from hardware_interface.busload import add_can_parser
     from hardware_interface.sil import add_dbc_parser, add_sil_parser
 
@@ -255,6 +362,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_sim(args)
         if args.command == "compare":
             return cmd_compare(args)
+        if args.command == "campaign":
+            return cmd_campaign(args)
         if args.command == "can":
             from hardware_interface.busload import cmd_can
 

@@ -27,6 +27,7 @@ __all__ = [
     "attitude_rpy_deg",
     "plot_tracking",
     "plot_error_comparison",
+    "plot_campaign",
 ]
 
 STYLE: dict[str, Any] = {
@@ -310,5 +311,73 @@ def plot_reliability(curves: dict[str, tuple[int, int]], path: str | Path, p_max
         ax.set_ylabel("P(loss of control)")
         ax.set_title("Reliability of an assembly (Remark 8)")
         ax.legend(loc="best")
+        fig.savefig(out)
+    return out
+
+
+def plot_campaign(rows: list[dict[str, Any]], path: str | Path, title: str = "") -> Path:
+    """Distributions of the tracking errors of a Monte Carlo campaign, per scenario and controller.
+
+    ``rows`` are :func:`ava_drake.campaign.run_one` rows (``scenario``, ``controller``, ``status``,
+    ``pos_rms_m``, ``att_rms_deg``, ``pos_max_m``, ``att_max_deg``). Panels: one per metric, a box
+    (quartiles, whiskers at 1.5 IQR) per (scenario, controller) over its completed runs, with every
+    run drawn as a dot; failed runs are counted under each box. Returns the path written.
+    """
+    from matplotlib import rc_context
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    metrics = (
+        ("pos_rms_m", "position error RMS (m)"),
+        ("att_rms_deg", "attitude error RMS (deg)"),
+        ("pos_max_m", "position error max (m)"),
+        ("att_max_deg", "attitude error max (deg)"),
+    )
+    groups: list[tuple[str, str]] = []
+    for r in rows:
+        g = (str(r["scenario"]), str(r["controller"]))
+        if g not in groups:
+            groups.append(g)
+    if not groups:
+        raise AvaInputError("plot_campaign: no runs to plot")
+    one_scenario = len({g[0] for g in groups}) == 1
+    out = _output_path(path)
+    rng = np.random.default_rng(0)  # the dots' horizontal jitter only
+    with rc_context(STYLE):
+        fig = Figure(figsize=(max(7.0, 2.0 + 1.3 * len(groups)) * 1.6, 6.5), layout="constrained")
+        FigureCanvasAgg(fig)
+        axes = fig.subplots(2, 2)
+        labels = []
+        for sc, c in groups:
+            sel = [r for r in rows if (str(r["scenario"]), str(r["controller"])) == (sc, c)]
+            failed = sum(1 for r in sel if r["status"] != "COMPLETE")
+            name = c if one_scenario else f"{sc}\n{c}"
+            labels.append(f"{name}\n{len(sel) - failed} ok, {failed} failed")
+        for ax, (key, label) in zip(axes.flat, metrics, strict=True):
+            for j, (sc, c) in enumerate(groups):
+                v = np.array(
+                    [
+                        float(r[key])
+                        for r in rows
+                        if (str(r["scenario"]), str(r["controller"])) == (sc, c)
+                        and r["status"] == "COMPLETE"
+                        and key in r
+                    ]
+                )
+                v = v[np.isfinite(v)]
+                color = CONTROLLER_COLORS.get(c, f"C{j}")
+                if v.size:
+                    bp = ax.boxplot(v, positions=[j], widths=0.5, showfliers=False, patch_artist=True)
+                    for box in bp["boxes"]:
+                        box.set(facecolor=color, alpha=0.25, edgecolor=color)
+                    for part in ("whiskers", "caps", "medians"):
+                        for line in bp[part]:
+                            line.set(color=color)
+                    ax.plot(j + rng.uniform(-0.15, 0.15, v.size), v, "o", color=color, markersize=2.5, alpha=0.6)
+            ax.set_xticks(range(len(groups)), labels)
+            ax.set_xlim(-0.6, len(groups) - 0.4)
+            ax.set_title(label)
+            ax.set_ylabel("error " + label[label.index("(") :])
+        fig.suptitle(title or f"Monte Carlo campaign: {len(rows)} runs", fontsize=12)
         fig.savefig(out)
     return out
