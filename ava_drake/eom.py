@@ -16,6 +16,7 @@ angular acceleration in the body frame (rad/s²), as the paper writes it.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -29,6 +30,8 @@ __all__ = [
     "wrench_from_thrust_vectors",
     "payload_accelerations",
     "sub_aircraft_angular_acceleration",
+    "payload_accelerations_f",
+    "sub_aircraft_angular_acceleration_f",
 ]
 
 
@@ -127,3 +130,60 @@ def sub_aircraft_angular_acceleration(
     if d_B is not None:
         alpha = alpha + d_B
     return alpha
+
+
+# ------------------------------------------------------------- scalar specialisations (the plant's hot path)
+#
+# The same equations as above, for the numpy backend only, on Python floats: a 3x3 matrix is a
+# row-major 9-sequence, a vector a 3-sequence. For 3-vectors, scalar arithmetic costs a few hundred
+# ns where each numpy call costs about 1 µs, and the plant evaluates these three times per
+# integration step per system. ``tests/test_rotations_eom.py`` checks them against the generic
+# functions to 1e-12.
+
+
+def _mv9(M: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
+    m0, m1, m2, m3, m4, m5, m6, m7, m8 = M
+    v0, v1, v2 = v
+    return m0 * v0 + m1 * v1 + m2 * v2, m3 * v0 + m4 * v1 + m5 * v2, m6 * v0 + m7 * v1 + m8 * v2
+
+
+def sub_aircraft_angular_acceleration_f(
+    J: Sequence[float], J_inv: Sequence[float], w_B: Sequence[float], tau_B: Sequence[float], d_B: Any = None
+) -> tuple[float, float, float]:
+    """:func:`sub_aircraft_angular_acceleration` on floats: ``J_inv (tau - w × J w) + d`` (rad/s²)."""
+    w0, w1, w2 = w_B
+    h0, h1, h2 = _mv9(J, w_B)
+    t0, t1, t2 = tau_B
+    a = _mv9(J_inv, (t0 - (w1 * h2 - w2 * h1), t1 - (w2 * h0 - w0 * h2), t2 - (w0 * h1 - w1 * h0)))
+    if d_B is None:
+        return a
+    d0, d1, d2 = d_B
+    return a[0] + d0, a[1] + d1, a[2] + d2
+
+
+def payload_accelerations_f(
+    m_t: float,
+    M_t: Sequence[float],
+    M_t_inv: Sequence[float],
+    gravity: float,
+    R_WP: Sequence[float],
+    w_WP_P: Sequence[float],
+    F0_P: Sequence[float],
+    tau0_P: Sequence[float],
+    d_f_W: Any = None,
+    d_tau_P: Any = None,
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """:func:`payload_accelerations` on floats (``R_WP``, ``M_t``, ``M_t_inv`` row-major 9-sequences)."""
+    f0, f1, f2 = _mv9(R_WP, F0_P)
+    if d_f_W is not None:
+        f0, f1, f2 = f0 + d_f_W[0], f1 + d_f_W[1], f2 + d_f_W[2]
+    k = 1.0 / m_t
+    a_W = (f0 * k, f1 * k, f2 * k - gravity)
+    w0, w1, w2 = w_WP_P
+    h0, h1, h2 = _mv9(M_t, w_WP_P)
+    r0 = tau0_P[0] + (h1 * w2 - h2 * w1)
+    r1 = tau0_P[1] + (h2 * w0 - h0 * w2)
+    r2 = tau0_P[2] + (h0 * w1 - h1 * w0)
+    if d_tau_P is not None:
+        r0, r1, r2 = r0 + d_tau_P[0], r1 + d_tau_P[1], r2 + d_tau_P[2]
+    return a_W, _mv9(M_t_inv, (r0, r1, r2))

@@ -13,6 +13,8 @@ Drake's ``R = Rz(yaw) Ry(pitch) Rx(roll)``.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from pydrake.common.eigen_geometry import Quaternion
@@ -22,6 +24,10 @@ __all__ = [
     "hat",
     "vee",
     "quat_multiply",
+    "quat_multiply_f",
+    "quat_normalize_f",
+    "quat_from_two_vectors_f",
+    "quat_derivative_f",
     "quat_conjugate",
     "quat_normalize",
     "quat_to_rotmat",
@@ -50,9 +56,16 @@ __all__ = [
 ]
 
 
+def _floats(a: Any) -> list[float]:
+    """The entries of a small vector as Python floats: scalar math on them beats numpy's per-call
+    overhead by 2-5x for 3- and 4-vectors (the simulation's hot path)."""
+    return a.tolist() if isinstance(a, np.ndarray) else [float(v) for v in a]
+
+
 def hat(a: np.ndarray) -> np.ndarray:
     """The hat map: ``hat(a) @ b == cross(a, b)``."""
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]], dtype=float)
+    a0, a1, a2 = _floats(a)
+    return np.array([[0.0, -a2, a1], [a2, 0.0, -a0], [-a1, a0, 0.0]])
 
 
 def vee(S: np.ndarray) -> np.ndarray:
@@ -62,15 +75,18 @@ def vee(S: np.ndarray) -> np.ndarray:
 
 def quat_multiply(q: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Hamilton product ``q ⊗ r`` of (w, x, y, z) quaternions."""
+    return np.array(quat_multiply_f(_floats(q), _floats(r)))
+
+
+def quat_multiply_f(q: Sequence[float], r: Sequence[float]) -> tuple[float, float, float, float]:
+    """:func:`quat_multiply` on Python floats (a 4-tuple in, a 4-tuple out)."""
     w0, x0, y0, z0 = q
     w1, x1, y1, z1 = r
-    return np.array(
-        [
-            w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1,
-            w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1,
-            w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1,
-            w0 * z1 + x0 * y1 - y0 * x1 + z0 * w1,
-        ]
+    return (
+        w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1,
+        w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1,
+        w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1,
+        w0 * z1 + x0 * y1 - y0 * x1 + z0 * w1,
     )
 
 
@@ -79,30 +95,60 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
     return np.array([q[0], -q[1], -q[2], -q[3]])
 
 
+def quat_normalize_f(q: Sequence[float]) -> tuple[float, float, float, float]:
+    """:func:`quat_normalize` on Python floats."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-12:
+        raise ValueError(f"quaternion {list(q)} cannot be normalised (norm {n})")
+    return w / n, x / n, y / n, z / n
+
+
 def quat_normalize(q: np.ndarray) -> np.ndarray:
     """``q / |q|``; raises ValueError on a zero or non-finite quaternion."""
-    n = float(np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]))
-    if not np.isfinite(n) or n < 1e-12:
-        raise ValueError(f"quaternion {q} cannot be normalised (norm {n})")
-    return np.asarray(q, dtype=float) / n
+    return np.array(quat_normalize_f(_floats(q)))
 
 
 def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a (w, x, y, z) quaternion (normalised first)."""
-    w, x, y, z = quat_normalize(q)
+    w, x, y, z = q = _floats(q)
+    n2 = w * w + x * x + y * y + z * z
+    if not (1e-24 <= n2 < math.inf):
+        raise ValueError(f"quaternion {q} cannot be normalised (norm {math.sqrt(n2) if n2 >= 0 else n2})")
+    s = 2.0 / n2
     return np.array(
         [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            [1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
+            [s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)],
+            [s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)],
         ]
     )
 
 
 def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
-    """(w, x, y, z) quaternion of a rotation matrix, with w >= 0 (Drake's)."""
-    q = RotationMatrix(np.asarray(R, dtype=float)).ToQuaternion().wxyz()
-    return q if q[0] >= 0 else -q
+    """(w, x, y, z) unit quaternion of a rotation matrix, with w >= 0 (as Drake's, to rounding; tested).
+
+    Shepperd's method (the largest of w, x, y, z is taken from the diagonal), in scalar floats:
+    about 2 µs instead of pydrake's 5 µs.
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(R, dtype=float).tolist()
+    tr = m00 + m11 + m22
+    if tr >= m00 and tr >= m11 and tr >= m22:
+        s = 2.0 * math.sqrt(1.0 + tr)
+        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
+    elif m00 >= m11 and m00 >= m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
+    elif m11 >= m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
+    k = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0:
+        k = -k
+    return np.array([w * k, x * k, y * k, z * k])
 
 
 def quat_from_two_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -111,23 +157,40 @@ def quat_from_two_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     Both are expressed in the same frame; for antiparallel vectors the rotation is
     by pi about an axis orthogonal to ``a`` (as PX4's ``Quatf(v1, v2)``).
     """
-    a = np.asarray(a, dtype=float) / np.linalg.norm(a)
-    b = np.asarray(b, dtype=float) / np.linalg.norm(b)
-    c = cross3(a, b)
-    d = float(a @ b)
+    return np.array(quat_from_two_vectors_f(_floats(a), _floats(b)))
+
+
+def quat_from_two_vectors_f(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
+    """:func:`quat_from_two_vectors` on Python floats."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    na = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    nb = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    a0, a1, a2 = a0 / na, a1 / na, a2 / na
+    b0, b1, b2 = b0 / nb, b1 / nb, b2 / nb
+    d = a0 * b0 + a1 * b1 + a2 * b2
     if d < -1.0 + 1e-9:
-        axis = cross3(a, np.array([1.0, 0.0, 0.0]))
-        if np.linalg.norm(axis) < 1e-6:
-            axis = cross3(a, np.array([0.0, 1.0, 0.0]))
-        axis /= np.linalg.norm(axis)
-        return np.array([0.0, *axis])
-    q = np.array([1.0 + d, *c])
-    return q / np.linalg.norm(q)
+        c0, c1, c2 = 0.0, a2, -a1  # a × e_x
+        if math.sqrt(c1 * c1 + c2 * c2) < 1e-6:
+            c0, c1, c2 = -a2, 0.0, a0  # a × e_y
+        nc = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        return 0.0, c0 / nc, c1 / nc, c2 / nc
+    w, x, y, z = 1.0 + d, a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return w / n, x / n, y / n, z / n
 
 
 def rpy_to_rotmat(rpy: np.ndarray) -> np.ndarray:
-    """``Rz(yaw) Ry(pitch) Rx(roll)`` from [roll, pitch, yaw] in rad."""
-    return RotationMatrix(RollPitchYaw(np.asarray(rpy, dtype=float))).matrix()
+    """``Rz(yaw) Ry(pitch) Rx(roll)`` from [roll, pitch, yaw] in rad (equals Drake's RollPitchYaw; tested)."""
+    r, p, y = _floats(rpy)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def rotmat_to_rpy(R: np.ndarray) -> np.ndarray:
@@ -170,15 +233,18 @@ def attitude_error_vector(R: np.ndarray, R_d: np.ndarray) -> np.ndarray:
 
 def quat_derivative(q: np.ndarray, w_B: np.ndarray) -> np.ndarray:
     """``q̇ = ½ q ⊗ (0, w_B)`` for body-frame angular velocity ``w_B`` (rad/s)."""
+    return np.array(quat_derivative_f(_floats(q), _floats(w_B)))
+
+
+def quat_derivative_f(q: Sequence[float], w_B: Sequence[float]) -> tuple[float, float, float, float]:
+    """:func:`quat_derivative` on Python floats."""
     w, x, y, z = q
     p, qq, r = w_B
-    return 0.5 * np.array(
-        [
-            -x * p - y * qq - z * r,
-            w * p + y * r - z * qq,
-            w * qq + z * p - x * r,
-            w * r + x * qq - y * p,
-        ]
+    return (
+        0.5 * (-x * p - y * qq - z * r),
+        0.5 * (w * p + y * r - z * qq),
+        0.5 * (w * qq + z * p - x * r),
+        0.5 * (w * r + x * qq - y * p),
     )
 
 
@@ -189,19 +255,19 @@ def quaternion_object(q: np.ndarray) -> Quaternion:
 
 def quat_z_axes(Q: np.ndarray) -> np.ndarray:
     """Third columns ``R e3`` of the rotations of an [n, 4] array of quaternions (normalised first)."""
-    Q = np.asarray(Q, dtype=float)
-    s = 1.0 / (Q * Q).sum(axis=1)
-    w, x, y, z = Q.T
-    out = np.empty((Q.shape[0], 3))
-    out[:, 0] = 2 * (x * z + w * y) * s
-    out[:, 1] = 2 * (y * z - w * x) * s
-    out[:, 2] = 1 - 2 * (x * x + y * y) * s
-    return out
+    rows = np.asarray(Q, dtype=float).tolist()
+    out = []
+    for w, x, y, z in rows:  # scalar code: faster than numpy's vectorised ops for the n <= 100 of an assembly
+        s = 2.0 / (w * w + x * x + y * y + z * z)
+        out.append((s * (x * z + w * y), s * (y * z - w * x), 1.0 - s * (x * x + y * y)))
+    return np.array(out).reshape(len(rows), 3)
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a × b`` for 3-vectors (numpy's ``cross`` costs ~20 µs of axis handling per call)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    a0, a1, a2 = _floats(a)
+    b0, b1, b2 = _floats(b)
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def rpy_to_quat_batch(rpy: np.ndarray) -> np.ndarray:

@@ -27,7 +27,6 @@ from pydrake.systems.framework import EventStatus
 
 from .errors import AvaInputError, SimulationDiverged
 from .plotting import tracking_errors
-from .state import P, W
 
 DEFAULT_INTEGRATOR: dict[str, Any] = {
     "scheme": "runge_kutta3",
@@ -78,7 +77,12 @@ class SimResult:
 
 
 class _Monitor:
-    """Checks the envelope at every simulator step; stops the run with a reason."""
+    """Checks the envelope at every simulator step; stops the run with a reason.
+
+    Called once per integration step, so it keeps the subsystem contexts it reads (they live as
+    long as the root context) and reads the reference from the reference system's output port,
+    whose cached value the recorder and the controller share at that time.
+    """
 
     def __init__(self, ava: Any):
         self.ava = ava
@@ -87,8 +91,17 @@ class _Monitor:
         self.payload = ava.plant.systems.get("payload")
         self.subs = ava.plant.systems.get("sub_dynamics", [])
         self.traj = ava.scenario.trajectory
+        reference = getattr(ava, "reference", None)
+        self._ref_port = reference.GetOutputPort("reference") if reference is not None else None
+        self._root = None
         self.status = ExitStatus.COMPLETE
         self.message = ""
+
+    def _bind(self, root) -> None:
+        self._root = root
+        self._payload_ctx = self.payload.GetMyContextFromRoot(root)
+        self._sub_ctxs = [s.GetMyContextFromRoot(root) for s in self.subs]
+        self._ref_ctx = self.ava.reference.GetMyContextFromRoot(root) if self._ref_port is not None else None
 
     def _stop(self, root, status: ExitStatus, detail: str) -> EventStatus:
         t = root.get_time()
@@ -99,20 +112,26 @@ class _Monitor:
     def __call__(self, root) -> EventStatus:
         if self.payload is None:
             return EventStatus.Succeeded()
-        x = self.payload.GetMyContextFromRoot(root).get_continuous_state_vector().CopyToVector()
-        if not np.all(np.isfinite(x)):
+        if root is not self._root:
+            self._bind(root)
+        x = self._payload_ctx.get_continuous_state_vector().CopyToVector().tolist()
+        if not all(map(math.isfinite, x)):
             return self._stop(root, ExitStatus.NONFINITE_STATE, "payload state")
-        e = float(np.linalg.norm(x[P] - self.traj.position(root.get_time())))
+        if self._ref_port is not None:
+            p_d = self._ref_port.Eval(self._ref_ctx)[0:3].tolist()
+        else:
+            p_d = self.traj.position(root.get_time()).tolist()
+        e = math.sqrt((x[0] - p_d[0]) ** 2 + (x[1] - p_d[1]) ** 2 + (x[2] - p_d[2]) ** 2)
         if e > self.max_pos:
             return self._stop(root, ExitStatus.POSITION_RUNAWAY, f"|e_p| = {e:.2f} m > {self.max_pos:g} m")
-        w = float(np.linalg.norm(x[W]))
+        w = math.sqrt(x[10] ** 2 + x[11] ** 2 + x[12] ** 2)
         if w > self.max_w:
             return self._stop(root, ExitStatus.ANGULAR_RATE_RUNAWAY, f"|w_0| = {w:.2f} rad/s > {self.max_w:g} rad/s")
-        for i, s in enumerate(self.subs):
-            xs = s.GetMyContextFromRoot(root).get_continuous_state_vector().CopyToVector()
-            if not np.all(np.isfinite(xs)):
+        for i, ctx in enumerate(self._sub_ctxs):
+            xs = ctx.get_continuous_state_vector().CopyToVector().tolist()
+            if not all(map(math.isfinite, xs)):
                 return self._stop(root, ExitStatus.NONFINITE_STATE, f"sub-aircraft {i + 1} state")
-            ws = float(np.linalg.norm(xs[4:7]))
+            ws = math.sqrt(xs[4] ** 2 + xs[5] ** 2 + xs[6] ** 2)
             if ws > self.max_sub:
                 return self._stop(
                     root, ExitStatus.SUB_RATE_RUNAWAY, f"sub-aircraft {i + 1}: |w| = {ws:.1f} rad/s > {self.max_sub:g}"

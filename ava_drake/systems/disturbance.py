@@ -63,6 +63,14 @@ class DisturbanceSource(LeafSystem):
         self._f = _BoundedSignal(rng, spec.force_bound, spec)
         self._tau = _BoundedSignal(rng, spec.torque_bound, spec)
         self._subs = [_BoundedSignal(rng, spec.sub_bound, spec) for _ in range(n)]
+        # all 2 + n signals at once (the outputs are evaluated at every integration stage):
+        # value_j(t) = bias_j + Σ_k sin(ω_k t + φ_jk) dirs_jk
+        sig = [self._f, self._tau, *self._subs]
+        self._bias = np.array([s.bias for s in sig])  # [2 + n, 3]
+        self._phase = np.array([s.phase for s in sig])  # [2 + n, K]
+        self._dirs = np.array([s.dirs for s in sig])  # [2 + n, K, 3]
+        self._omega = self._f.omega
+        self._memo: tuple[float, np.ndarray] | None = None
         self.DeclareVectorOutputPort(
             "disturbance_wrench", 6, self._calc_wrench, prerequisites_of_calc={self.time_ticket()}
         )
@@ -70,11 +78,18 @@ class DisturbanceSource(LeafSystem):
             "sub_disturbance", 3 * n, self._calc_subs, prerequisites_of_calc={self.time_ticket()}
         )
 
+    def _all(self, t: float) -> np.ndarray:
+        """[2 + n, 3]: force, torque, then each sub-aircraft's d_i at time t (memo of the last t)."""
+        if self._memo is None or self._memo[0] != t:
+            S = np.sin(self._omega[None, :] * t + self._phase)  # [2 + n, K]
+            self._memo = (t, self._bias + np.einsum("jk,jkd->jd", S, self._dirs))
+        return self._memo[1]
+
     def wrench(self, t: float) -> np.ndarray:
-        return np.concatenate([self._f(t), self._tau(t)])
+        return self._all(t)[0:2].reshape(6)
 
     def sub(self, t: float) -> np.ndarray:
-        return np.concatenate([s(t) for s in self._subs])
+        return self._all(t)[2:].reshape(-1)
 
     def _calc_wrench(self, context, output):
         output.SetFromVector(self.wrench(context.get_time()))

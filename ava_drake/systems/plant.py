@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, ContinuousStateIndex, LeafSystem
 
 from .. import eom
 from ..params import Assembly
-from ..rotations import quat_derivative, quat_to_rotmat, quat_z_axes
-from ..state import PAYLOAD_STATE_SIZE, SUB_STATE_SIZE, P, Q, V, W
+from ..rotations import quat_derivative_f, quat_to_rotmat, quat_z_axes
+from ..state import PAYLOAD_STATE_SIZE, SUB_STATE_SIZE, Q
+
+# Hot path (three derivative evaluations per integration step): the state output ports are Drake's
+# own (DeclareStateOutputPort: no Python callback), parameters are cached as floats, and the
+# 3-vector math runs on Python floats (eom's scalar specialisations); the n-vector parts stay numpy.
 
 
 class PayloadDynamics(LeafSystem):
@@ -43,6 +47,8 @@ class PayloadDynamics(LeafSystem):
         self._m_t = assembly.m_t
         self._M_t = assembly.M_t.copy()
         self._M_t_inv = assembly.M_t_inv.copy()
+        self._M_t_f = tuple(self._M_t.ravel().tolist())
+        self._M_t_inv_f = tuple(self._M_t_inv.ravel().tolist())
         self._g = assembly.gravity
         x0 = np.zeros(PAYLOAD_STATE_SIZE)
         x0[3] = 1.0
@@ -52,9 +58,7 @@ class PayloadDynamics(LeafSystem):
         self._sub_port = self.DeclareVectorInputPort("sub_states", SUB_STATE_SIZE * n)
         self._thrust_port = self.DeclareVectorInputPort("thrust", n)
         self._dist_port = self.DeclareVectorInputPort("disturbance_wrench", 6)
-        self.DeclareVectorOutputPort(
-            "payload_state", PAYLOAD_STATE_SIZE, self._calc_state, prerequisites_of_calc={self.xc_ticket()}
-        )
+        self.DeclareStateOutputPort("payload_state", ContinuousStateIndex(0))
         self.DeclareVectorOutputPort("applied_wrench", 6, self._calc_wrench)
 
     def _wrench(self, context, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -82,23 +86,20 @@ class PayloadDynamics(LeafSystem):
     def DoCalcTimeDerivatives(self, context, derivatives):
         x = context.get_continuous_state_vector().CopyToVector()
         R_WP, u0 = self._wrench(context, x)
+        xl = x.tolist()
+        u = u0.tolist()
         if self._dist_port.HasValue(context):
-            d = self._dist_port.Eval(context)
+            d = self._dist_port.Eval(context).tolist()
             d_f, d_tau = d[0:3], d[3:6]
         else:
             d_f = d_tau = None
-        a_W, alpha_P = eom.payload_accelerations(
-            self._m_t, self._M_t, self._M_t_inv, self._g, R_WP, x[W], u0[0:3], u0[3:6], d_f, d_tau
+        w = xl[10:13]
+        a_W, alpha_P = eom.payload_accelerations_f(
+            self._m_t, self._M_t_f, self._M_t_inv_f, self._g, R_WP.ravel().tolist(), w, u[0:3], u[3:6], d_f, d_tau
         )
-        xdot = np.empty(PAYLOAD_STATE_SIZE)
-        xdot[P] = x[V]
-        xdot[Q] = quat_derivative(x[Q], x[W])
-        xdot[V] = a_W
-        xdot[W] = alpha_P
-        derivatives.get_mutable_vector().SetFromVector(xdot)
-
-    def _calc_state(self, context, output):
-        output.SetFromVector(context.get_continuous_state_vector().CopyToVector())
+        derivatives.get_mutable_vector().SetFromVector(
+            np.array([*xl[7:10], *quat_derivative_f(xl[3:7], w), *a_W, *alpha_P])
+        )
 
     def _calc_wrench(self, context, output):
         x = context.get_continuous_state_vector().CopyToVector()
@@ -125,23 +126,18 @@ class SubAircraftAttitudeDynamics(LeafSystem):
         self.index = index
         self._J = sub.inertia.copy()
         self._J_inv = np.linalg.inv(self._J)
+        self._J_f = tuple(self._J.ravel().tolist())
+        self._J_inv_f = tuple(self._J_inv.ravel().tolist())
         x0 = np.array([1.0, 0, 0, 0, 0, 0, 0]) if initial_state is None else np.asarray(initial_state, float)
         self.DeclareContinuousState(BasicVector(x0))
         self._torque_port = self.DeclareVectorInputPort("torque", 3)
         self._dist_port = self.DeclareVectorInputPort("disturbance", 3)
-        self.DeclareVectorOutputPort(
-            "sub_state", SUB_STATE_SIZE, self._calc_state, prerequisites_of_calc={self.xc_ticket()}
-        )
+        self.DeclareStateOutputPort("sub_state", ContinuousStateIndex(0))
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        x = context.get_continuous_state_vector().CopyToVector()
-        tau = self._torque_port.Eval(context)
-        d = self._dist_port.Eval(context) if self._dist_port.HasValue(context) else None
+        x = context.get_continuous_state_vector().CopyToVector().tolist()
+        tau = self._torque_port.Eval(context).tolist()
+        d = self._dist_port.Eval(context).tolist() if self._dist_port.HasValue(context) else None
         w = x[4:7]
-        xdot = np.empty(SUB_STATE_SIZE)
-        xdot[0:4] = quat_derivative(x[0:4], w)
-        xdot[4:7] = eom.sub_aircraft_angular_acceleration(self._J, self._J_inv, w, tau, d)
-        derivatives.get_mutable_vector().SetFromVector(xdot)
-
-    def _calc_state(self, context, output):
-        output.SetFromVector(context.get_continuous_state_vector().CopyToVector())
+        alpha = eom.sub_aircraft_angular_acceleration_f(self._J_f, self._J_inv_f, w, tau, d)
+        derivatives.get_mutable_vector().SetFromVector(np.array([*quat_derivative_f(x[0:4], w), *alpha]))

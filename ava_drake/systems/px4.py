@@ -8,21 +8,13 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from ..params import Assembly
-from ..rotations import quat_conjugate, quat_from_two_vectors, quat_multiply, quat_normalize, quat_z_axes
+from ..rotations import _floats, quat_from_two_vectors_f, quat_multiply_f, quat_normalize_f
 from ..state import SUB_STATE_SIZE
 
-# discrete state layout
-_TAU, _THRUST, _RATE_SP, _INT, _W_PREV, _WDOT_F, _TICK = (
-    slice(0, 3),
-    3,
-    slice(4, 7),
-    slice(7, 10),
-    slice(10, 13),
-    slice(13, 16),
-    16,
-)
-_INIT = 17  # 1 once the first rate-loop sample has been taken
-_STATE_SIZE = 18
+# discrete state: four groups, so that the outputs are Drake's own state output ports (no Python callback)
+#   torque (3, N·m), thrust (1, N), rate setpoint (3, rad/s), and the loop's memory:
+_INT, _W_PREV, _WDOT_F, _TICK, _INIT = slice(0, 3), slice(3, 6), slice(6, 9), 9, 10  # _INIT: 1 after the 1st tick
+_MEMORY_SIZE = 11
 
 
 def px4_attitude_rate_setpoint(
@@ -35,30 +27,37 @@ def px4_attitude_rate_setpoint(
     ``yaw_weight``; error ``e = 2·vec(q⁻¹ ⊗ q_d)`` with w >= 0; ``rate = P ∘ e`` clamped.
     The thrust axis is body +z (FLU); PX4's −z of FRD is the same vector.
     """
-    q = quat_normalize(q)
-    q_d = quat_normalize(q_d)
-    e_z = quat_z_axes(q[None, :])[0]
-    e_z_d = quat_z_axes(q_d[None, :])[0]
-    qd_red = quat_from_two_vectors(e_z, e_z_d)
+    return np.array(
+        _rate_setpoint_f(_floats(q), _floats(q_d), _floats(attitude_p), float(yaw_weight), _floats(rate_limit))
+    )
+
+
+def _z_axis(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    w, x, y, z = q
+    return 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
+
+
+def _rate_setpoint_f(q, q_d, attitude_p, yaw_weight: float, rate_limit) -> list[float]:
+    """:func:`px4_attitude_rate_setpoint` on Python floats (the controller's hot path)."""
+    q = quat_normalize_f(q)
+    q_d = quat_normalize_f(q_d)
+    qd_red = quat_from_two_vectors_f(_z_axis(q), _z_axis(q_d))
     if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
         # the thrust axes are (nearly) opposite: the reduced attitude is undefined, use the full one
         qd_red = q_d
     else:
-        qd_red = quat_multiply(qd_red, q)
-    q_mix = quat_multiply(quat_conjugate(qd_red), q_d)
+        qd_red = quat_multiply_f(qd_red, q)
+    q_mix = quat_multiply_f((qd_red[0], -qd_red[1], -qd_red[2], -qd_red[3]), q_d)
     if q_mix[0] < 0:
-        q_mix = -q_mix
+        q_mix = (-q_mix[0], -q_mix[1], -q_mix[2], -q_mix[3])
     w_mix = min(max(q_mix[0], -1.0), 1.0)
     z_mix = min(max(q_mix[3], -1.0), 1.0)
-    qd = quat_multiply(
-        qd_red,
-        np.array([math.cos(yaw_weight * math.acos(w_mix)), 0.0, 0.0, math.sin(yaw_weight * math.asin(z_mix))]),
+    qd = quat_multiply_f(
+        qd_red, (math.cos(yaw_weight * math.acos(w_mix)), 0.0, 0.0, math.sin(yaw_weight * math.asin(z_mix)))
     )
-    qe = quat_multiply(quat_conjugate(q), qd)
-    if qe[0] < 0:
-        qe = -qe
-    e = 2.0 * qe[1:4]
-    return np.clip(attitude_p * e, -rate_limit, rate_limit)
+    qe = quat_multiply_f((q[0], -q[1], -q[2], -q[3]), qd)
+    sign = 2.0 if qe[0] >= 0 else -2.0
+    return [min(max(P * sign * e, -lim), lim) for P, e, lim in zip(attitude_p, qe[1:4], rate_limit, strict=True)]
 
 
 class Px4AttitudeController(LeafSystem):
@@ -93,68 +92,71 @@ class Px4AttitudeController(LeafSystem):
         self.index = index
         self._dt = g.rate_period
         self._div = int(round(g.attitude_period / g.rate_period))
-        self._P_att = g.attitude_p.copy()
-        self._yaw_w = g.yaw_weight
-        self._rate_lim = g.rate_limit.copy()
-        self._kp, self._ki, self._kd, self._kff = g.rate_p.copy(), g.rate_i.copy(), g.rate_d.copy(), g.rate_ff.copy()
-        self._int_lim = g.integrator_limit.copy()
-        self._scale = sub.torque_scale.copy()
-        self._tmin, self._tmax = sub.thrust_min, sub.thrust_max
+        # parameters as Python floats: the update is scalar code (3-vectors cost more in numpy calls than in math)
+        self._P_att = _floats(g.attitude_p)
+        self._yaw_w = float(g.yaw_weight)
+        self._rate_lim = _floats(g.rate_limit)
+        self._kp, self._ki, self._kd, self._kff = (_floats(v) for v in (g.rate_p, g.rate_i, g.rate_d, g.rate_ff))
+        self._int_lim = _floats(g.integrator_limit)
+        self._scale = _floats(sub.torque_scale)
+        self._tmin, self._tmax = float(sub.thrust_min), float(sub.thrust_max)
         rc = 1.0 / (2.0 * math.pi * g.dterm_cutoff_hz)
         self._alpha = self._dt / (rc + self._dt)  # first-order low-pass on the rate derivative
-        x0 = np.zeros(_STATE_SIZE)
-        self._xd = self.DeclareDiscreteState(BasicVector(x0))
+        self._i_err_scale = 1.0 / math.radians(400.0)  # PX4's I-term attenuation for large errors
+        self._tau = self.DeclareDiscreteState(3)
+        self._thrust = self.DeclareDiscreteState(1)
+        self._rate_sp = self.DeclareDiscreteState(3)
+        self._mem = self.DeclareDiscreteState(BasicVector(np.zeros(_MEMORY_SIZE)))
         self._q_sp_port = self.DeclareVectorInputPort("attitude_setpoint", 4)
         self._t_sp_port = self.DeclareVectorInputPort("thrust_setpoint", 1)
         self._state_port = self.DeclareVectorInputPort("sub_state", SUB_STATE_SIZE)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
-        self.DeclareVectorOutputPort("torque", 3, self._calc_torque, prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("thrust", 1, self._calc_thrust, prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("rate_setpoint", 3, self._calc_rate_sp, prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareStateOutputPort("torque", self._tau)
+        self.DeclareStateOutputPort("thrust", self._thrust)
+        self.DeclareStateOutputPort("rate_setpoint", self._rate_sp)
 
     def _update(self, context, discrete_state):
-        s = context.get_discrete_state(self._xd).get_value().copy()
-        x = self._state_port.Eval(context)
-        q, w = x[0:4], x[4:7]
-        tick = int(s[_TICK])
-        first = s[_INIT] == 0.0
+        m = context.get_discrete_state(self._mem).get_value().tolist()
+        x = self._state_port.Eval(context).tolist()
+        w = x[4:7]
+        tick = int(m[_TICK])
+        first = m[_INIT] == 0.0
         if tick % self._div == 0:
-            s[_RATE_SP] = px4_attitude_rate_setpoint(
-                q, self._q_sp_port.Eval(context), self._P_att, self._yaw_w, self._rate_lim
+            w_sp = _rate_setpoint_f(
+                x[0:4], self._q_sp_port.Eval(context).tolist(), self._P_att, self._yaw_w, self._rate_lim
             )
-        w_sp = s[_RATE_SP]
-        # derivative of the measured rate, low-passed (PX4: D on the measurement)
-        wdot_raw = np.zeros(3) if first else (w - s[_W_PREV]) / self._dt
-        wdot_f = s[_WDOT_F] + self._alpha * (wdot_raw - s[_WDOT_F])
-        e = w_sp - w
-        u = self._kp * e + s[_INT] - self._kd * wdot_f + self._kff * w_sp
-        sat_pos = u >= 1.0
-        sat_neg = u <= -1.0
-        u = np.clip(u, -1.0, 1.0)
-        # integral update (RateControl::updateIntegral): no growth into the saturation,
-        # attenuated for large errors, clamped
-        e_i = np.where(sat_pos, np.minimum(e, 0.0), np.where(sat_neg, np.maximum(e, 0.0), e))
-        i_factor = np.maximum(0.0, 1.0 - (e_i / math.radians(400.0)) ** 2)
-        s[_INT] = np.clip(s[_INT] + i_factor * self._ki * e_i * self._dt, -self._int_lim, self._int_lim)
-        s[_TAU] = u * self._scale
+            discrete_state.get_mutable_vector(self._rate_sp).SetFromVector(w_sp)
+        else:
+            w_sp = context.get_discrete_state(self._rate_sp).get_value().tolist()
+        dt, alpha, ie = self._dt, self._alpha, self._i_err_scale
+        tau, integ, wdot_f = [0.0] * 3, [0.0] * 3, [0.0] * 3
+        for j in range(3):
+            # derivative of the measured rate, low-passed (PX4: D on the measurement)
+            wdot_raw = 0.0 if first else (w[j] - m[3 + j]) / dt
+            wf = m[6 + j] + alpha * (wdot_raw - m[6 + j])
+            e = w_sp[j] - w[j]
+            u = self._kp[j] * e + m[j] - self._kd[j] * wf + self._kff[j] * w_sp[j]
+            # integral update (RateControl::updateIntegral): no growth into the saturation,
+            # attenuated for large errors, clamped
+            if u >= 1.0:
+                e_i, u = min(e, 0.0), 1.0
+            elif u <= -1.0:
+                e_i, u = max(e, 0.0), -1.0
+            else:
+                e_i = e
+            i_factor = max(0.0, 1.0 - (e_i * ie) ** 2)
+            lim = self._int_lim[j]
+            integ[j] = min(max(m[j] + i_factor * self._ki[j] * e_i * dt, -lim), lim)
+            tau[j] = u * self._scale[j]
+            wdot_f[j] = wf
         t_sp = float(self._t_sp_port.Eval(context)[0])
         if not math.isfinite(t_sp):
             t_sp = self._tmin
-        s[_THRUST] = min(max(t_sp, self._tmin), self._tmax)
+        thrust = min(max(t_sp, self._tmin), self._tmax)
         if context.get_time() >= self._fail_time:  # motor failure: no thrust, no torque from now on
-            s[_TAU] = 0.0
-            s[_THRUST] = 0.0
-        s[_W_PREV] = w
-        s[_WDOT_F] = wdot_f
-        s[_TICK] = (tick + 1) % self._div
-        s[_INIT] = 1.0
-        discrete_state.get_mutable_vector(self._xd).SetFromVector(s)
-
-    def _calc_torque(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._xd).get_value()[_TAU])
-
-    def _calc_thrust(self, context, output):
-        output.SetAtIndex(0, context.get_discrete_state(self._xd).get_value()[_THRUST])
-
-    def _calc_rate_sp(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._xd).get_value()[_RATE_SP])
+            tau, thrust = [0.0, 0.0, 0.0], 0.0
+        discrete_state.get_mutable_vector(self._tau).SetFromVector(tau)
+        discrete_state.get_mutable_vector(self._thrust).SetAtIndex(0, thrust)
+        discrete_state.get_mutable_vector(self._mem).SetFromVector(
+            [*integ, *w, *wdot_f, float((tick + 1) % self._div), 1.0]
+        )

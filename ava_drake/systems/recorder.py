@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from ..rotations import quat_to_rotmat
+from ..rotations import quat_to_rotmat_batch
 from ..state import PAYLOAD_STATE_SIZE, REFERENCE_SIZE, SUB_STATE_SIZE
 
 
@@ -47,14 +47,15 @@ class FlightRecorder(LeafSystem):
     def reset(self) -> None:
         self._t: list[float] = []
         self._rows: dict[str, list[np.ndarray]] = {k: [] for k in self._ports}
+        self._pairs = [(self._rows[k], p) for k, p in self._ports.items()]
 
     def _publish(self, context):
         t = context.get_time()
         if self._t and t <= self._t[-1]:
             return  # a repeated publish at the same time (e.g. after Initialize)
         self._t.append(t)
-        for k, p in self._ports.items():
-            self._rows[k].append(p.Eval(context).copy())
+        for rows, p in self._pairs:  # Eval returns a fresh array (a copy of the port's value)
+            rows.append(p.Eval(context))
 
     @property
     def num_samples(self) -> int:
@@ -73,9 +74,9 @@ class FlightRecorder(LeafSystem):
         held = {k: np.array(self._rows[k][1 : K + 1]) for k in ("thrust", "torque", "wrench_command")}
         # the allocator is direct feedthrough: what the PX4 loop sampled at t_k is what we read at t_k
         held["thrust_command"] = np.array(self._rows["thrust_command"][:K])
-        R0 = np.array([quat_to_rotmat(q) for q in x[:, 3:7]])
-        R_sub = np.array([[quat_to_rotmat(q) for q in row] for row in subs[:, :, 0:4]])
-        R0_ref = np.array([quat_to_rotmat(q) for q in ref[:, 9:13]])
+        R0 = quat_to_rotmat_batch(x[:, 3:7])
+        R_sub = quat_to_rotmat_batch(subs[:, :, 0:4].reshape(K * n, 4)).reshape(K, n, 3, 3)
+        R0_ref = quat_to_rotmat_batch(ref[:, 9:13])
         # tilt of each quadrotor's thrust axis from the platform normal (joint cone), rad
         cos_tilt = np.einsum("ki,kni->kn", R0[:, :, 2], R_sub[:, :, :, 2])
         return {

@@ -53,6 +53,7 @@ class PayloadStateSensor(LeafSystem):
                 np.full(3, spec.angular_velocity),
             ]
         )
+        self._memo: tuple[int, np.ndarray] | None = None  # the last sample: held for a period, asked for many times
         self._in = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
         self.DeclareVectorOutputPort("payload_state_measured", PAYLOAD_STATE_SIZE, self._calc)
 
@@ -60,10 +61,15 @@ class PayloadStateSensor(LeafSystem):
         """The 12 noise values of sample k (position, velocity, attitude, rate)."""
         return np.random.default_rng([self.spec.seed, k]).normal(size=12) * self._sigma
 
+    def _held_noise(self, k: int) -> np.ndarray:
+        if self._memo is None or self._memo[0] != k:
+            self._memo = (k, self.noise(k))
+        return self._memo[1]
+
     def _calc(self, context, output):
-        x = self._in.Eval(context).copy()
+        x = self._in.Eval(context)
         k = int(math.floor(context.get_time() / self.spec.period + 1e-9))
-        e = self.noise(k)
+        e = self._held_noise(k)
         x[P] += e[0:3]
         x[V] += e[3:6]
         dth = e[6:9]
