@@ -32,6 +32,7 @@ __all__ = [
     "sub_aircraft_angular_acceleration",
     "payload_accelerations_f",
     "sub_aircraft_angular_acceleration_f",
+    "wrench_from_sub_attitudes_f",
 ]
 
 
@@ -187,3 +188,29 @@ def payload_accelerations_f(
     if d_tau_P is not None:
         r0, r1, r2 = r0 + d_tau_P[0], r1 + d_tau_P[1], r2 + d_tau_P[2]
     return a_W, _mv9(M_t_inv, (r0, r1, r2))
+
+
+def wrench_from_sub_attitudes_f(
+    R_WP: Sequence[float], q_subs: Sequence[float], thrust: Sequence[float], l_P: Sequence[Sequence[float]]
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Eqs. (4)-(5) on floats: ``Y_i = R_0ᵀ R_i e3 T_i`` and ``u_0 = N Y = (Σ Y_i, Σ l_i × Y_i)`` in F1.
+
+    ``R_WP`` row-major (9), ``q_subs`` the concatenated sub-aircraft states (7 per sub-aircraft, q_WB
+    first; or 4 per sub-aircraft if only quaternions), ``thrust`` T_i (N), ``l_P`` the joints from the
+    AVA COM (m). Equals ``wrench_from_thrust_vectors(N, thrust_vectors_P(...))`` (tested).
+    """
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = R_WP
+    stride = len(q_subs) // len(thrust)
+    F0 = F1 = F2 = t0 = t1 = t2 = 0.0
+    for i, T in enumerate(thrust):
+        k = stride * i
+        w, x, y, z = q_subs[k], q_subs[k + 1], q_subs[k + 2], q_subs[k + 3]
+        s = 2.0 * T / (w * w + x * x + y * y + z * z)
+        z0, z1, z2 = s * (x * z + w * y), s * (y * z - w * x), T - s * (x * x + y * y)  # R_i e3 T_i, world
+        Y0 = r0 * z0 + r3 * z1 + r6 * z2  # R_0ᵀ (R_i e3 T_i)
+        Y1 = r1 * z0 + r4 * z1 + r7 * z2
+        Y2 = r2 * z0 + r5 * z1 + r8 * z2
+        l0, l1, l2 = l_P[i]
+        F0, F1, F2 = F0 + Y0, F1 + Y1, F2 + Y2
+        t0, t1, t2 = t0 + (l1 * Y2 - l2 * Y1), t1 + (l2 * Y0 - l0 * Y2), t2 + (l0 * Y1 - l1 * Y0)
+    return (F0, F1, F2), (t0, t1, t2)

@@ -25,6 +25,7 @@ __all__ = [
     "vee",
     "quat_multiply",
     "quat_multiply_f",
+    "quat_to_rotmat_f",
     "quat_normalize_f",
     "quat_from_two_vectors_f",
     "quat_derivative_f",
@@ -111,18 +112,21 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 
 def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a (w, x, y, z) quaternion (normalised first)."""
-    w, x, y, z = q = _floats(q)
+    return np.array(quat_to_rotmat_f(_floats(q))).reshape(3, 3)
+
+
+def quat_to_rotmat_f(q: Sequence[float]) -> tuple[float, ...]:
+    """:func:`quat_to_rotmat` on Python floats: the matrix row-major as a 9-tuple."""
+    w, x, y, z = q
     n2 = w * w + x * x + y * y + z * z
     if not (1e-24 <= n2 < math.inf):
-        raise ValueError(f"quaternion {q} cannot be normalised (norm {math.sqrt(n2) if n2 >= 0 else n2})")
+        raise ValueError(f"quaternion {list(q)} cannot be normalised (norm {math.sqrt(n2) if n2 >= 0 else n2})")
     s = 2.0 / n2
-    return np.array(
-        [
-            [1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
-            [s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)],
-            [s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)],
-        ]
-    )
+    return (
+        1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y),
+        s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x),
+        s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y),
+    )  # fmt: skip
 
 
 def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
@@ -221,8 +225,8 @@ def rpy_rates_to_body_rates(rpy: np.ndarray, rpy_dt: np.ndarray, rpy_ddt: np.nda
 
 def rotation_angle(R_AB: np.ndarray) -> float:
     """Angle in rad (0..pi) of the rotation ``R_AB``."""
-    c = 0.5 * (float(np.trace(R_AB)) - 1.0)
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+    c = 0.5 * (float(R_AB[0, 0] + R_AB[1, 1] + R_AB[2, 2]) - 1.0)
+    return math.acos(min(max(c, -1.0), 1.0)) if c == c else math.nan
 
 
 def attitude_error_vector(R: np.ndarray, R_d: np.ndarray) -> np.ndarray:

@@ -100,3 +100,19 @@ def test_held_sensor_noise_is_the_seeded_sample():
     s = PayloadStateSensor(NoiseSpec(position=0.01, attitude=0.005, seed=3))
     for k in (0, 0, 1, 7, 7, 0):
         np.testing.assert_array_equal(s._held_noise(k), np.random.default_rng([3, k]).normal(size=12) * s._sigma)
+
+
+@pytest.mark.parametrize("n", [3, 7])
+def test_scalar_wrench_matches_eqs_4_5(n):
+    from ava_drake.bench import ring_assembly
+
+    asm = ring_assembly(n)
+    R = quat_to_rotmat(_quats(1)[0])
+    Q = _quats(n) * RNG.uniform(0.5, 2.0, size=(n, 1))  # not normalised: the kernel normalises
+    T = RNG.uniform(1.0, 40.0, size=n)
+    states = np.concatenate([Q, RNG.normal(size=(n, 3))], axis=1).ravel()  # 7 per sub-aircraft
+    F_ref, tau_ref = eom.wrench_from_thrust_vectors(asm.N, eom.thrust_vectors_P(R, quat_z_axes(Q), T))
+    for q_subs in (states.tolist(), Q.ravel().tolist()):
+        F, tau = eom.wrench_from_sub_attitudes_f(R.ravel().tolist(), q_subs, T.tolist(), asm.l_P.tolist())
+        np.testing.assert_allclose(F, F_ref, rtol=1e-12, atol=1e-11)
+        np.testing.assert_allclose(tau, tau_ref, rtol=1e-12, atol=1e-11)

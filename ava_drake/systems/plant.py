@@ -7,7 +7,7 @@ from pydrake.systems.framework import BasicVector, ContinuousStateIndex, LeafSys
 
 from .. import eom
 from ..params import Assembly
-from ..rotations import quat_derivative_f, quat_to_rotmat, quat_z_axes
+from ..rotations import quat_derivative_f, quat_to_rotmat, quat_to_rotmat_f, quat_z_axes
 from ..state import PAYLOAD_STATE_SIZE, SUB_STATE_SIZE, Q
 
 # Hot path (three derivative evaluations per integration step): the state output ports are Drake's
@@ -47,6 +47,7 @@ class PayloadDynamics(LeafSystem):
         self._m_t = assembly.m_t
         self._M_t = assembly.M_t.copy()
         self._M_t_inv = assembly.M_t_inv.copy()
+        self._l_f = tuple(tuple(r) for r in assembly.l_P.tolist())
         self._M_t_f = tuple(self._M_t.ravel().tolist())
         self._M_t_inv_f = tuple(self._M_t_inv.ravel().tolist())
         self._g = assembly.gravity
@@ -85,9 +86,16 @@ class PayloadDynamics(LeafSystem):
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         x = context.get_continuous_state_vector().CopyToVector()
-        R_WP, u0 = self._wrench(context, x)
         xl = x.tolist()
-        u = u0.tolist()
+        if self._stops:
+            R_WP, u0 = self._wrench(context, x)
+            R9 = R_WP.ravel().tolist()
+            u = u0.tolist()
+            F0, tau0 = u[0:3], u[3:6]
+        else:  # eqs. (4)-(5) in scalar code
+            R9 = quat_to_rotmat_f(xl[3:7])
+            subs = self._sub_port.Eval(context).tolist()
+            F0, tau0 = eom.wrench_from_sub_attitudes_f(R9, subs, self._thrust_port.Eval(context).tolist(), self._l_f)
         if self._dist_port.HasValue(context):
             d = self._dist_port.Eval(context).tolist()
             d_f, d_tau = d[0:3], d[3:6]
@@ -95,11 +103,9 @@ class PayloadDynamics(LeafSystem):
             d_f = d_tau = None
         w = xl[10:13]
         a_W, alpha_P = eom.payload_accelerations_f(
-            self._m_t, self._M_t_f, self._M_t_inv_f, self._g, R_WP.ravel().tolist(), w, u[0:3], u[3:6], d_f, d_tau
+            self._m_t, self._M_t_f, self._M_t_inv_f, self._g, R9, w, F0, tau0, d_f, d_tau
         )
-        derivatives.get_mutable_vector().SetFromVector(
-            np.array([*xl[7:10], *quat_derivative_f(xl[3:7], w), *a_W, *alpha_P])
-        )
+        derivatives.SetFromVector(np.array([*xl[7:10], *quat_derivative_f(xl[3:7], w), *a_W, *alpha_P]))
 
     def _calc_wrench(self, context, output):
         x = context.get_continuous_state_vector().CopyToVector()
@@ -140,4 +146,4 @@ class SubAircraftAttitudeDynamics(LeafSystem):
         d = self._dist_port.Eval(context).tolist() if self._dist_port.HasValue(context) else None
         w = x[4:7]
         alpha = eom.sub_aircraft_angular_acceleration_f(self._J_f, self._J_inv_f, w, tau, d)
-        derivatives.get_mutable_vector().SetFromVector(np.array([*quat_derivative_f(x[0:4], w), *alpha]))
+        derivatives.SetFromVector(np.array([*quat_derivative_f(x[0:4], w), *alpha]))

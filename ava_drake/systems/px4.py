@@ -103,6 +103,9 @@ class Px4AttitudeController(LeafSystem):
         rc = 1.0 / (2.0 * math.pi * g.dterm_cutoff_hz)
         self._alpha = self._dt / (rc + self._dt)  # first-order low-pass on the rate derivative
         self._i_err_scale = 1.0 / math.radians(400.0)  # PX4's I-term attenuation for large errors
+        self._axes = tuple(
+            zip(self._kp, self._ki, self._kd, self._kff, self._int_lim, self._scale, strict=True)
+        )  # per body axis: (P, I, D, FF, integral limit, N·m per unit torque)
         self._tau = self.DeclareDiscreteState(3)
         self._thrust = self.DeclareDiscreteState(1)
         self._rate_sp = self.DeclareDiscreteState(3)
@@ -125,17 +128,18 @@ class Px4AttitudeController(LeafSystem):
             w_sp = _rate_setpoint_f(
                 x[0:4], self._q_sp_port.Eval(context).tolist(), self._P_att, self._yaw_w, self._rate_lim
             )
-            discrete_state.get_mutable_vector(self._rate_sp).SetFromVector(w_sp)
+            discrete_state.set_value(self._rate_sp, np.array(w_sp))
         else:
             w_sp = context.get_discrete_state(self._rate_sp).get_value().tolist()
         dt, alpha, ie = self._dt, self._alpha, self._i_err_scale
-        tau, integ, wdot_f = [0.0] * 3, [0.0] * 3, [0.0] * 3
-        for j in range(3):
+        tau, integ, wdot_f = [], [], []
+        for wj, wsp, i_prev, w_prev, wf_prev, (kp, ki, kd, kff, lim, scale) in zip(
+            w, w_sp, m[0:3], m[3:6], m[6:9], self._axes, strict=True
+        ):
             # derivative of the measured rate, low-passed (PX4: D on the measurement)
-            wdot_raw = 0.0 if first else (w[j] - m[3 + j]) / dt
-            wf = m[6 + j] + alpha * (wdot_raw - m[6 + j])
-            e = w_sp[j] - w[j]
-            u = self._kp[j] * e + m[j] - self._kd[j] * wf + self._kff[j] * w_sp[j]
+            wf = wf_prev + alpha * ((0.0 if first else (wj - w_prev) / dt) - wf_prev)
+            e = wsp - wj
+            u = kp * e + i_prev - kd * wf + kff * wsp
             # integral update (RateControl::updateIntegral): no growth into the saturation,
             # attenuated for large errors, clamped
             if u >= 1.0:
@@ -145,18 +149,16 @@ class Px4AttitudeController(LeafSystem):
             else:
                 e_i = e
             i_factor = max(0.0, 1.0 - (e_i * ie) ** 2)
-            lim = self._int_lim[j]
-            integ[j] = min(max(m[j] + i_factor * self._ki[j] * e_i * dt, -lim), lim)
-            tau[j] = u * self._scale[j]
-            wdot_f[j] = wf
+            integ.append(min(max(i_prev + i_factor * ki * e_i * dt, -lim), lim))
+            tau.append(u * scale)
+            wdot_f.append(wf)
         t_sp = float(self._t_sp_port.Eval(context)[0])
         if not math.isfinite(t_sp):
             t_sp = self._tmin
         thrust = min(max(t_sp, self._tmin), self._tmax)
         if context.get_time() >= self._fail_time:  # motor failure: no thrust, no torque from now on
             tau, thrust = [0.0, 0.0, 0.0], 0.0
-        discrete_state.get_mutable_vector(self._tau).SetFromVector(tau)
-        discrete_state.get_mutable_vector(self._thrust).SetAtIndex(0, thrust)
-        discrete_state.get_mutable_vector(self._mem).SetFromVector(
-            [*integ, *w, *wdot_f, float((tick + 1) % self._div), 1.0]
-        )
+        # (DiscreteValues.set_value with an ndarray: the cheapest write from Python, about 1 µs)
+        discrete_state.set_value(self._tau, np.array(tau))
+        discrete_state.set_value(self._thrust, np.array([thrust]))
+        discrete_state.set_value(self._mem, np.array([*integ, *w, *wdot_f, float((tick + 1) % self._div), 1.0]))

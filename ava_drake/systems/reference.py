@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from ..state import REFERENCE_SIZE
@@ -22,8 +23,13 @@ class ReferenceSource(LeafSystem):
     def __init__(self, trajectory: Trajectory):
         super().__init__()
         self.trajectory = trajectory
+        # a setpoint (no axis moves) is computed once and cached for the whole run
+        constant = not (np.any(trajectory.position_axes.amplitude) or np.any(trajectory.rpy.amplitude))
         self.DeclareVectorOutputPort(
-            "reference", REFERENCE_SIZE, self._calc, prerequisites_of_calc={self.time_ticket()}
+            "reference",
+            REFERENCE_SIZE,
+            self._calc,
+            prerequisites_of_calc={self.nothing_ticket() if constant else self.time_ticket()},
         )
 
     def _calc(self, context, output):
