@@ -221,10 +221,12 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     png = plot_campaign(rows, args.out / "errors.png", title)
     failed = [r for r in rows if r["status"] != "COMPLETE"]
     cpu = sum(r["cpu_time_s"] for r in rows if math.isfinite(r.get("cpu_time_s", math.nan)))
+    busy = sum(r["wall_time_s"] for r in rows if math.isfinite(r.get("wall_time_s", math.nan)))
     print(table)
     print(
-        f"{len(rows)} runs ({len(failed)} failed) on {workers} worker(s) in {wall:.1f} s wall; the runs used "
-        f"{cpu:.1f} s of CPU: {cpu / wall:.2f} cores busy on average ({100 * cpu / wall / workers:.0f} % of {workers})"
+        f"{len(rows)} runs ({len(failed)} failed) on {workers} worker(s) in {wall:.1f} s wall; runs in flight on "
+        f"average {busy / wall:.2f}; the runs used {cpu:.1f} s of CPU: {cpu / wall:.2f} cores busy on average "
+        f"({100 * cpu / wall / workers:.0f} % of {workers}; less when other processes share the cores)"
     )
     for r in failed[:10]:
         print(f"  {r['scenario']} {r['controller']} seed {r['seed']}: {r['status']}: {r['reason']}")

@@ -102,6 +102,9 @@ class _Monitor:
         self._payload_ctx = self.payload.GetMyContextFromRoot(root)
         self._sub_ctxs = [s.GetMyContextFromRoot(root) for s in self.subs]
         self._ref_ctx = self.ava.reference.GetMyContextFromRoot(root) if self._ref_port is not None else None
+        # the sim plant's payload reads every sub-aircraft state through one input (a C++ multiplexer)
+        port = self.payload.GetInputPort("sub_states") if self.payload.HasInputPort("sub_states") else None
+        self._subs_port = port if port is not None and self.subs and port.HasValue(self._payload_ctx) else None
 
     def _stop(self, root, status: ExitStatus, detail: str) -> EventStatus:
         t = root.get_time()
@@ -127,6 +130,17 @@ class _Monitor:
         w = math.sqrt(x[10] ** 2 + x[11] ** 2 + x[12] ** 2)
         if w > self.max_w:
             return self._stop(root, ExitStatus.ANGULAR_RATE_RUNAWAY, f"|w_0| = {w:.2f} rad/s > {self.max_w:g} rad/s")
+        if self._subs_port is not None:  # all sub-aircraft in one evaluation of the plant's own input
+            xs = self._subs_port.Eval(self._payload_ctx).reshape(-1, 7)
+            if not math.isfinite(float(xs.sum())):
+                i = int(np.flatnonzero(~np.isfinite(xs).all(axis=1))[0])
+                return self._stop(root, ExitStatus.NONFINITE_STATE, f"sub-aircraft {i + 1} state")
+            ws = np.sqrt((xs[:, 4:7] ** 2).sum(axis=1))
+            if float(ws.max()) > self.max_sub:
+                i = int(np.argmax(ws > self.max_sub))
+                detail = f"sub-aircraft {i + 1}: |w| = {ws[i]:.1f} rad/s > {self.max_sub:g}"
+                return self._stop(root, ExitStatus.SUB_RATE_RUNAWAY, detail)
+            return EventStatus.Succeeded()
         for i, ctx in enumerate(self._sub_ctxs):
             xs = ctx.get_continuous_state_vector().CopyToVector().tolist()
             if not all(map(math.isfinite, xs)):

@@ -116,3 +116,25 @@ def test_scalar_wrench_matches_eqs_4_5(n):
         F, tau = eom.wrench_from_sub_attitudes_f(R.ravel().tolist(), q_subs, T.tolist(), asm.l_P.tolist())
         np.testing.assert_allclose(F, F_ref, rtol=1e-12, atol=1e-11)
         np.testing.assert_allclose(tau, tau_ref, rtol=1e-12, atol=1e-11)
+
+
+@pytest.mark.parametrize(
+    "envelope, status, fragment",
+    [
+        ({"max_sub_rate": 0.2}, "SUB_RATE_RUNAWAY", "rad/s > 0.2"),
+        ({"max_angular_rate": 0.01}, "ANGULAR_RATE_RUNAWAY", "|w_0| ="),
+    ],
+)
+def test_monitor_stops_with_the_reason(envelope, status, fragment):
+    """The per-step monitor (one evaluation of the plant's sub-aircraft input) names what left the envelope."""
+    from ava_drake.params import load_assembly
+    from ava_drake.scenarios import load_scenario
+    from ava_drake.simulation import run_simulation
+
+    sc = load_scenario({"base": "large-attitude-error", "name": "tight", "envelope": envelope})
+    r = run_simulation(load_assembly("prototype"), sc, duration=1.0)
+    assert r.status.name == status and fragment in r.message, r.message
+    assert 0.0 < r.sim_time < 1.0
+    if status == "SUB_RATE_RUNAWAY":
+        i = int(r.message.split("sub-aircraft ")[1].split(":")[0]) - 1
+        assert np.linalg.norm(r.log["w_sub"][-1, i]) > 0.1  # the named one was spinning up (a step or two earlier)
