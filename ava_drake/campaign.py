@@ -183,6 +183,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
         row["reason"] = "" if result.ok else result.message
         if result.log:
             row.update({k: v for k, v in run_metrics(result).items() if k != "status"})
+        _release(result)
     except Exception as e:  # noqa: BLE001 (a failed run is a row, not the end of the campaign)
         where = traceback.extract_tb(e.__traceback__)[-1]
         row["status"] = "ERROR"
@@ -190,6 +191,21 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     row["wall_time_s"] = time.perf_counter() - t0
     row["cpu_time_s"] = time.process_time() - c0
     return row
+
+
+def _release(result: Any) -> None:
+    """Drop what a finished run holds. A pydrake diagram of Python systems is kept alive from C++
+    (pybind keep-alive), so without this every run's log and controller stayed in the worker:
+    measured 8 MB per MPC run of 0.5 s, 2.5 MB with this."""
+    ava = getattr(result, "ava", None)
+    if ava is not None:
+        if ava.recorder is not None:
+            ava.recorder.reset()
+        for system in (ava.controller, ava.allocator, ava.recorder):
+            if system is not None:
+                vars(system).clear()
+        vars(ava).clear()
+    result.log.clear()
 
 
 def plan(
