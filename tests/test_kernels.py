@@ -138,3 +138,22 @@ def test_monitor_stops_with_the_reason(envelope, status, fragment):
     if status == "SUB_RATE_RUNAWAY":
         i = int(r.message.split("sub-aircraft ")[1].split(":")[0]) - 1
         assert np.linalg.norm(r.log["w_sub"][-1, i]) > 0.1  # the named one was spinning up (a step or two earlier)
+
+
+@pytest.mark.parametrize("name", ["hover", "independent-6d"])
+def test_reference_port_equals_the_trajectory_at_every_time(name):
+    """A setpoint is computed once and cached; a moving reference follows time."""
+    from pydrake.systems.analysis import Simulator
+
+    from ava_drake.scenarios import load_scenario
+    from ava_drake.systems.reference import ReferenceSource
+
+    traj = load_scenario(name).trajectory
+    src = ReferenceSource(traj)
+    sim = Simulator(src)
+    ctx = sim.get_mutable_context()
+    for t in (0.0, 0.3, 2.7, 11.0):
+        sim.AdvanceTo(t)
+        np.testing.assert_allclose(src.get_output_port(0).Eval(ctx), traj.eval(t), rtol=0, atol=1e-15)
+    moving = not np.allclose(traj.eval(0.0), traj.eval(2.7))
+    assert moving == (name == "independent-6d")

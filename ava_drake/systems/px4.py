@@ -78,7 +78,7 @@ class Px4AttitudeController(LeafSystem):
       - ``thrust_setpoint`` (1): desired thrust, N, required.
       - ``sub_state`` (7): measured q_WB and w_WB_B (rad/s), required.
 
-    Output ports:
+    Output ports (each a discrete state group, read by Drake without a Python callback):
       - ``torque`` (3): tau_i, N·m, body frame.
       - ``thrust`` (1): T_i, N, clamped to [thrust_min, thrust_max] (0 after ``fail_time``, a motor failure).
       - ``rate_setpoint`` (3): rad/s, body frame.
@@ -156,7 +156,7 @@ class Px4AttitudeController(LeafSystem):
         if not math.isfinite(t_sp):
             t_sp = self._tmin
         thrust = min(max(t_sp, self._tmin), self._tmax)
-        if context.get_time() >= self._fail_time:  # motor failure: no thrust, no torque from now on
+        if self._fail_time < math.inf and context.get_time() >= self._fail_time:  # motor failure: no thrust/torque
             tau, thrust = [0.0, 0.0, 0.0], 0.0
         # (DiscreteValues.set_value with an ndarray: the cheapest write from Python, about 1 µs)
         discrete_state.set_value(self._tau, np.array(tau))
