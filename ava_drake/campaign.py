@@ -219,7 +219,20 @@ def plan(
     """One :class:`RunSpec` per (scenario, seed, controller), in that order."""
     seed_list = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
     unc = uncertainty or Uncertainty()
-    return [RunSpec(assembly, sc, c, s, unc, duration) for sc in scenarios for s in seed_list for c in controllers]
+    assembly = _absolute(assembly)
+    return [
+        RunSpec(assembly, _absolute(sc), c, s, unc, duration)
+        for sc in scenarios
+        for s in seed_list
+        for c in controllers
+    ]
+
+
+def _absolute(spec: Any) -> Any:
+    """A spec naming an existing file, as an absolute path (workers need not share our working directory)."""
+    if isinstance(spec, str | Path) and Path(spec).is_file():
+        return str(Path(spec).resolve())
+    return spec
 
 
 def default_cluster(workers: int | None = None) -> Any:

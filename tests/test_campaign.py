@@ -68,6 +68,17 @@ def test_uncertainty_samples_are_per_seed_within_ranges():
     assert heavy.plant_assembly(asm).payload_mass == pytest.approx(2.0)
 
 
+def test_plan_order_and_absolute_paths(tmp_path, monkeypatch):
+    (tmp_path / "sc.yaml").write_text("base: hover\nname: mine\n")
+    monkeypatch.chdir(tmp_path)
+    specs = plan("prototype", ["sc.yaml", "hover"], ["tlc", "mpc"], 2)
+    assert [(s.scenario_label, s.seed, s.controller) for s in specs[:4]] == [
+        ("sc", 0, "tlc"), ("sc", 0, "mpc"), ("sc", 1, "tlc"), ("sc", 1, "mpc"),
+    ]  # fmt: skip
+    assert specs[0].scenario == str(tmp_path / "sc.yaml") and specs[4].scenario == "hover"
+    assert specs[0].assembly == "prototype" and len(specs) == 8
+
+
 def test_parse_uncertainty():
     u = parse_uncertainty(["mass=0.8:1.2", "com=0.02", "added_mass=0:1"])
     assert u == Uncertainty(mass=(0.8, 1.2), com=0.02, added_mass=(0.0, 1.0))
