@@ -118,6 +118,23 @@ class Px4AttitudeController(LeafSystem):
         self.DeclareStateOutputPort("thrust", self._thrust)
         self.DeclareStateOutputPort("rate_setpoint", self._rate_sp)
 
+    def _axis(self, w, w_sp, i_prev, w_prev, wf_prev, kp, ki, kd, kff, lim, scale):
+        """One body axis of the rate law: (torque N·m, new integral, new filtered rate derivative)."""
+        wf = wf_prev + self._alpha * ((w - w_prev) / self._dt - wf_prev)
+        e = w_sp - w
+        u = kp * e + i_prev - kd * wf + kff * w_sp
+        # integral update (RateControl::updateIntegral): no growth into the saturation, attenuated
+        # for large errors, clamped
+        if u >= 1.0:
+            e_i, u = (e if e < 0.0 else 0.0), 1.0
+        elif u <= -1.0:
+            e_i, u = (e if e > 0.0 else 0.0), -1.0
+        else:
+            e_i = e
+        f = 1.0 - (e_i * self._i_err_scale) ** 2
+        i = i_prev + (f if f > 0.0 else 0.0) * ki * e_i * self._dt
+        return u * scale, (lim if i > lim else -lim if i < -lim else i), wf
+
     def _update(self, context, discrete_state):
         m = context.get_discrete_state(self._mem).get_value().tolist()
         x = self._state_port.Eval(context).tolist()
@@ -131,27 +148,13 @@ class Px4AttitudeController(LeafSystem):
             discrete_state.set_value(self._rate_sp, np.array(w_sp))
         else:
             w_sp = context.get_discrete_state(self._rate_sp).get_value().tolist()
-        dt, alpha, ie = self._dt, self._alpha, self._i_err_scale
-        tau, integ, wdot_f = [], [], []
-        for wj, wsp, i_prev, w_prev, wf_prev, (kp, ki, kd, kff, lim, scale) in zip(
-            w, w_sp, m[0:3], m[3:6], m[6:9], self._axes, strict=True
-        ):
-            # derivative of the measured rate, low-passed (PX4: D on the measurement)
-            wf = wf_prev + alpha * ((0.0 if first else (wj - w_prev) / dt) - wf_prev)
-            e = wsp - wj
-            u = kp * e + i_prev - kd * wf + kff * wsp
-            # integral update (RateControl::updateIntegral): no growth into the saturation,
-            # attenuated for large errors, clamped
-            if u >= 1.0:
-                e_i, u = min(e, 0.0), 1.0
-            elif u <= -1.0:
-                e_i, u = max(e, 0.0), -1.0
-            else:
-                e_i = e
-            i_factor = max(0.0, 1.0 - (e_i * ie) ** 2)
-            integ.append(min(max(i_prev + i_factor * ki * e_i * dt, -lim), lim))
-            tau.append(u * scale)
-            wdot_f.append(wf)
+        # derivative of the measured rate low-passed (PX4: D on the measurement); at the first tick it is 0
+        w_prev = w if first else m[3:6]
+        ax = self._axis
+        tau0, int0, wf0 = ax(w[0], w_sp[0], m[0], w_prev[0], m[6], *self._axes[0])
+        tau1, int1, wf1 = ax(w[1], w_sp[1], m[1], w_prev[1], m[7], *self._axes[1])
+        tau2, int2, wf2 = ax(w[2], w_sp[2], m[2], w_prev[2], m[8], *self._axes[2])
+        tau, integ, wdot_f = [tau0, tau1, tau2], [int0, int1, int2], [wf0, wf1, wf2]
         t_sp = float(self._t_sp_port.Eval(context)[0])
         if not math.isfinite(t_sp):
             t_sp = self._tmin
