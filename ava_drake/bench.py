@@ -120,6 +120,49 @@ def closed_loop(n: int, duration: float, scenario: str = "hover") -> dict[str, A
     }
 
 
+def callback_floor(n: int, duration: float = 2.0) -> dict[str, Any]:
+    """The cost of the loop's structure alone: RTF of a diagram with the closed loop's Python callbacks
+    per 1/512 s step and no work in them.
+
+    n + 1 Python LeafSystems with continuous state (13 and n x 7, like the payload and the sub-aircraft)
+    whose derivatives only write zeros, and n systems with a 1/512 s periodic discrete update that does
+    nothing (like the PX4 controllers), integrated with the project's integrator (RK3, 1/512 s). No
+    controller, allocator, recorder or monitor: the real loop can only be slower.
+    """
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+
+    from .simulation import configure_integrator
+
+    class Continuous(LeafSystem):
+        def __init__(self, size: int):
+            super().__init__()
+            self.DeclareContinuousState(BasicVector(np.zeros(size)))
+            self._zero = np.zeros(size)
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            derivatives.SetFromVector(self._zero)
+
+    class Periodic(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self.DeclareDiscreteState(3)
+            self.DeclarePeriodicDiscreteUpdateEvent(1.0 / 512.0, 0.0, lambda context, state: None)
+
+    b = DiagramBuilder()
+    b.AddSystem(Continuous(13))
+    for _ in range(n):
+        b.AddSystem(Continuous(7))
+        b.AddSystem(Periodic())
+    sim = Simulator(b.Build())
+    configure_integrator(sim)
+    sim.Initialize()
+    t0 = time.perf_counter()
+    sim.AdvanceTo(duration)
+    wall = time.perf_counter() - t0
+    return {"n": n, "rtf": duration / wall, "cost_ms_per_sim_s": 1e3 * wall / duration}
+
+
 def scaling_exponent(ns: list[int], costs: list[float]) -> float:
     """Least-squares slope of log(cost) against log(n): 1 is linear growth, below 1 sub-linear."""
     if len(ns) < 2:
@@ -322,6 +365,10 @@ def run_bench(
                 fig(f"rtf_n{n}", f"real-time factor, n = {n}", c["rtf"])
             else:
                 info(f"rtf_n{n}", f"real-time factor, n = {n}", c["rtf"], "sim s / wall s")
+        out["floor"] = [callback_floor(n) for n in ns]
+        for f in out["floor"]:
+            info(f"floor_rtf_n{f['n']}", f"RTF of the callbacks alone (no work in them), n = {f['n']}", f["rtf"],
+                 "sim s / wall s")  # fmt: skip
         for c in out["closed_loop"]:
             info(f"cost_n{c['n']}", f"cost per sim s per sub-aircraft, n = {c['n']}",
                  c["cost_ms_per_sim_s_per_sub"], "ms")  # fmt: skip
@@ -395,13 +442,17 @@ def format_table(result: dict[str, Any]) -> str:
     lines.insert(1, "-" * len(lines[0]))
     loop = result.get("closed_loop", [])
     if loop:
-        lines += ["", "closed loop (TLC, hover, default loop rates; build time excluded):"]
-        lines.append("     n  sim s  wall s  build s     RTF  ms / sim s  ms / sim s / sub  TLC step med / p99 (ms)")
+        lines += ["", "closed loop (TLC, hover, default loop rates; build time excluded); floor: the same callbacks "
+                  "with no work in them (bench.callback_floor):"]  # fmt: skip
+        lines.append(
+            "     n  sim s  wall s  build s     RTF  ms / sim s  ms / sim s / sub  TLC step med / p99 (ms)  floor RTF"
+        )
+        floors = {f["n"]: f["rtf"] for f in result.get("floor", [])}
         for c in loop:
             lines.append(
                 f"  {c['n']:>4}  {c['sim_s']:>5.2f}  {c['wall_s']:>6.2f}  {c['build_s']:>7.2f}  {c['rtf']:>6.2f}"
                 f"  {c['cost_ms_per_sim_s']:>10.1f}  {c['cost_ms_per_sim_s_per_sub']:>16.2f}"
-                f"  {c['tlc_step_median_ms']:.3f} / {c['tlc_step_p99_ms']:.3f}"
+                f"  {c['tlc_step_median_ms']:>11.3f} / {c['tlc_step_p99_ms']:.3f}  {floors.get(c['n'], math.nan):>9.1f}"
             )
     prof = result.get("profile")
     if prof:

@@ -82,6 +82,10 @@ def test_bench_cli_table_and_json(tmp_path):
         assert c["rtf"] == pytest.approx(c["sim_s"] / c["wall_s"])
         assert c["cost_ms_per_sim_s_per_sub"] == pytest.approx(1e3 * c["wall_s"] / c["sim_s"] / c["n"])
         assert c["pos_rms_m"] < 0.25  # the runs flew (hover from a 0.245 m error)
+    floor = {f["n"]: f for f in res["floor"]}
+    assert set(floor) == {3, 6} and figs["floor_rtf_n3"]["value"] == floor[3]["rtf"]
+    for f in floor.values():  # the callbacks alone, no work in them: the same clock, so cost x RTF = 1000
+        assert f["cost_ms_per_sim_s"] * f["rtf"] == pytest.approx(1e3)
     e = scaling_exponent([3, 6], [c["cost_ms_per_sim_s"] for c in loop])
     assert figs["cost_exponent"]["value"] == pytest.approx(e)
     assert res["mpc"]["steps"] == 15 and res["mpc"]["fallbacks"] == 0
