@@ -126,7 +126,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _nonneg_int(s: str) -> int:
+def _positive_int(s: str) -> int:
     try:
         v = int(s)
     except ValueError:
@@ -149,12 +149,12 @@ def _add_campaign(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--assembly", default="prototype", help="built-in name or YAML file (default: prototype)")
     p.add_argument("--scenario", nargs="+", default=["hover"], help="built-in names or YAML files (default: hover)")
     p.add_argument("--controllers", nargs="+", default=["tlc"], help="default: tlc")
-    p.add_argument("--seeds", type=_nonneg_int, default=10, help="seeds 0..N-1 per scenario (default 10)")
+    p.add_argument("--seeds", type=_positive_int, default=10, help="seeds 0..N-1 per scenario (default 10)")
     p.add_argument("--uncertainty", nargs="*", default=[], metavar="KEY=RANGE", help="e.g. mass=0.8:1.2 com=0.03")
     p.add_argument("--duration", type=positive_float, help="simulated time per run, s (default: each scenario's)")
     p.add_argument("--out", type=Path, default=Path("out/campaign"), help="output directory (default out/campaign)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (default: a LocalCluster)")
-    p.add_argument("--workers", type=_nonneg_int, help="LocalCluster worker processes (default: one per core)")
+    p.add_argument("--workers", type=_positive_int, help="LocalCluster worker processes (default: one per core)")
     p.add_argument("--serial", action="store_true", help="run in this process, without Dask (debugging)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -243,8 +243,10 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--n", type=int, nargs="+", default=[3, 6, 12, 24], help="assembly sizes (default 3 6 12 24)")
     p.add_argument("--duration", type=positive_float, default=4.0, help="simulated s per closed-loop run (default 4)")
-    p.add_argument("--mpc-steps", type=_nonneg_int, default=200, help="MPC steps timed (default 200)")
-    p.add_argument("--can-frames", type=_nonneg_int, default=20000, help="frames per CAN message type (default 20000)")
+    p.add_argument("--mpc-steps", type=_positive_int, default=200, help="MPC steps timed (default 200)")
+    p.add_argument(
+        "--can-frames", type=_positive_int, default=20000, help="frames per CAN message type (default 20000)"
+    )
     p.add_argument("--skip", nargs="+", default=[], choices=["loop", "mpc", "can"], help="parts to leave out")
     p.add_argument("--profile", action="store_true", help="also profile the n = 3 closed loop (cProfile)")
     p.add_argument("--json", type=Path, metavar="OUT.json", help="write the figures as JSON")

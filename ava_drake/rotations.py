@@ -24,6 +24,7 @@ __all__ = [
     "hat",
     "vee",
     "quat_multiply",
+    "as_floats",
     "quat_multiply_f",
     "quat_to_rotmat_f",
     "quat_normalize_f",
@@ -57,7 +58,7 @@ __all__ = [
 ]
 
 
-def _floats(a: Any) -> list[float]:
+def as_floats(a: Any) -> list[float]:
     """The entries of a small vector as Python floats: scalar math on them beats numpy's per-call
     overhead by 2-5x for 3- and 4-vectors (the simulation's hot path)."""
     return a.tolist() if isinstance(a, np.ndarray) else [float(v) for v in a]
@@ -65,7 +66,7 @@ def _floats(a: Any) -> list[float]:
 
 def hat(a: np.ndarray) -> np.ndarray:
     """The hat map: ``hat(a) @ b == cross(a, b)``."""
-    a0, a1, a2 = _floats(a)
+    a0, a1, a2 = as_floats(a)
     return np.array([[0.0, -a2, a1], [a2, 0.0, -a0], [-a1, a0, 0.0]])
 
 
@@ -76,7 +77,7 @@ def vee(S: np.ndarray) -> np.ndarray:
 
 def quat_multiply(q: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Hamilton product ``q ⊗ r`` of (w, x, y, z) quaternions."""
-    return np.array(quat_multiply_f(_floats(q), _floats(r)))
+    return np.array(quat_multiply_f(as_floats(q), as_floats(r)))
 
 
 def quat_multiply_f(q: Sequence[float], r: Sequence[float]) -> tuple[float, float, float, float]:
@@ -107,12 +108,12 @@ def quat_normalize_f(q: Sequence[float]) -> tuple[float, float, float, float]:
 
 def quat_normalize(q: np.ndarray) -> np.ndarray:
     """``q / |q|``; raises ValueError on a zero or non-finite quaternion."""
-    return np.array(quat_normalize_f(_floats(q)))
+    return np.array(quat_normalize_f(as_floats(q)))
 
 
 def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a (w, x, y, z) quaternion (normalised first)."""
-    return np.array(quat_to_rotmat_f(_floats(q))).reshape(3, 3)
+    return np.array(quat_to_rotmat_f(as_floats(q))).reshape(3, 3)
 
 
 def quat_to_rotmat_f(q: Sequence[float]) -> tuple[float, ...]:
@@ -161,7 +162,7 @@ def quat_from_two_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     Both are expressed in the same frame; for antiparallel vectors the rotation is
     by pi about an axis orthogonal to ``a`` (as PX4's ``Quatf(v1, v2)``).
     """
-    return np.array(quat_from_two_vectors_f(_floats(a), _floats(b)))
+    return np.array(quat_from_two_vectors_f(as_floats(a), as_floats(b)))
 
 
 def quat_from_two_vectors_f(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
@@ -186,7 +187,7 @@ def quat_from_two_vectors_f(a: Sequence[float], b: Sequence[float]) -> tuple[flo
 
 def rpy_to_rotmat(rpy: np.ndarray) -> np.ndarray:
     """``Rz(yaw) Ry(pitch) Rx(roll)`` from [roll, pitch, yaw] in rad (equals Drake's RollPitchYaw; tested)."""
-    r, p, y = _floats(rpy)
+    r, p, y = as_floats(rpy)
     cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
     return np.array(
         [
@@ -237,7 +238,7 @@ def attitude_error_vector(R: np.ndarray, R_d: np.ndarray) -> np.ndarray:
 
 def quat_derivative(q: np.ndarray, w_B: np.ndarray) -> np.ndarray:
     """``q̇ = ½ q ⊗ (0, w_B)`` for body-frame angular velocity ``w_B`` (rad/s)."""
-    return np.array(quat_derivative_f(_floats(q), _floats(w_B)))
+    return np.array(quat_derivative_f(as_floats(q), as_floats(w_B)))
 
 
 def quat_derivative_f(q: Sequence[float], w_B: Sequence[float]) -> tuple[float, float, float, float]:
@@ -269,8 +270,8 @@ def quat_z_axes(Q: np.ndarray) -> np.ndarray:
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a × b`` for 3-vectors (numpy's ``cross`` costs ~20 µs of axis handling per call)."""
-    a0, a1, a2 = _floats(a)
-    b0, b1, b2 = _floats(b)
+    a0, a1, a2 = as_floats(a)
+    b0, b1, b2 = as_floats(b)
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 

@@ -8,7 +8,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from ..params import Assembly
-from ..rotations import _floats, quat_from_two_vectors_f, quat_multiply_f, quat_normalize_f
+from ..rotations import as_floats, quat_from_two_vectors_f, quat_multiply_f, quat_normalize_f
 from ..state import SUB_STATE_SIZE
 
 # discrete state: four groups, so that the outputs are Drake's own state output ports (no Python callback)
@@ -28,7 +28,7 @@ def px4_attitude_rate_setpoint(
     The thrust axis is body +z (FLU); PX4's −z of FRD is the same vector.
     """
     return np.array(
-        _rate_setpoint_f(_floats(q), _floats(q_d), _floats(attitude_p), float(yaw_weight), _floats(rate_limit))
+        _rate_setpoint_f(as_floats(q), as_floats(q_d), as_floats(attitude_p), float(yaw_weight), as_floats(rate_limit))
     )
 
 
@@ -93,12 +93,12 @@ class Px4AttitudeController(LeafSystem):
         self._dt = g.rate_period
         self._div = int(round(g.attitude_period / g.rate_period))
         # parameters as Python floats: the update is scalar code (3-vectors cost more in numpy calls than in math)
-        self._P_att = _floats(g.attitude_p)
+        self._P_att = as_floats(g.attitude_p)
         self._yaw_w = float(g.yaw_weight)
-        self._rate_lim = _floats(g.rate_limit)
-        self._kp, self._ki, self._kd, self._kff = (_floats(v) for v in (g.rate_p, g.rate_i, g.rate_d, g.rate_ff))
-        self._int_lim = _floats(g.integrator_limit)
-        self._scale = _floats(sub.torque_scale)
+        self._rate_lim = as_floats(g.rate_limit)
+        self._kp, self._ki, self._kd, self._kff = (as_floats(v) for v in (g.rate_p, g.rate_i, g.rate_d, g.rate_ff))
+        self._int_lim = as_floats(g.integrator_limit)
+        self._scale = as_floats(sub.torque_scale)
         self._tmin, self._tmax = float(sub.thrust_min), float(sub.thrust_max)
         rc = 1.0 / (2.0 * math.pi * g.dterm_cutoff_hz)
         self._alpha = self._dt / (rc + self._dt)  # first-order low-pass on the rate derivative
