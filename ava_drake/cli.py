@@ -3,8 +3,9 @@
 ``ava sim`` flies an assembly through a scenario and prints a summary; ``--log``,
 ``--plot``, ``--meshcat`` and ``--html`` add a log file, a figure, a live view and a
 self-contained recording. ``ava compare`` flies the TLC and the MPC through the same
-scenarios and seeds and writes a report. Bad input and diverging runs end with one line on stderr and
-exit code 2, never a traceback.
+scenarios and seeds and writes a report. ``ava bench`` prints the speed and scale figures against
+their targets; ``ava campaign`` runs seeded Monte Carlo campaigns on Dask. Bad input and diverging
+runs end with one line on stderr and exit code 2, never a traceback.
 """
 
 from __future__ import annotations
