@@ -64,8 +64,8 @@ class Uncertainty:
         return {
             "mass_scale": self.mass[0] + (self.mass[1] - self.mass[0]) * float(u[0]),
             "inertia_scale": self.inertia[0] + (self.inertia[1] - self.inertia[0]) * float(u[1]),
-            "com_x_m": self.com * (2.0 * float(u[2]) - 1.0),
-            "com_y_m": self.com * (2.0 * float(u[3]) - 1.0),
+            "com_x_m": self.com * (2.0 * float(u[2]) - 1.0) + 0.0,  # + 0.0: no "-0.0" when com = 0
+            "com_y_m": self.com * (2.0 * float(u[3]) - 1.0) + 0.0,
             "added_mass_kg": self.added_mass[0] + (self.added_mass[1] - self.added_mass[0]) * float(u[4]),
         }
 
