@@ -236,7 +236,7 @@ def _absolute(spec: Any) -> Any:
 
 
 def default_cluster(workers: int | None = None) -> Any:
-    """A LocalCluster on loopback: one process per core (or ``workers``), one thread each, no dashboard."""
+    """A LocalCluster on loopback only: one process per core (or ``workers``), one thread each."""
     from distributed import LocalCluster
 
     n = workers or os.cpu_count() or 1
@@ -245,7 +245,7 @@ def default_cluster(workers: int | None = None) -> Any:
         threads_per_worker=1,
         processes=True,
         host="127.0.0.1",
-        dashboard_address=None,
+        dashboard_address="127.0.0.1:0",  # its HTTP server (health, metrics) on loopback, any free port
         silence_logs=40,  # logging.ERROR
     )
 
