@@ -27,7 +27,6 @@ from pydrake.systems.framework import EventStatus
 
 from .errors import AvaInputError, SimulationDiverged
 from .plotting import tracking_errors
-from .state import P, W
 
 DEFAULT_INTEGRATOR: dict[str, Any] = {
     "scheme": "runge_kutta3",
@@ -78,7 +77,12 @@ class SimResult:
 
 
 class _Monitor:
-    """Checks the envelope at every simulator step; stops the run with a reason."""
+    """Checks the envelope at every simulator step; stops the run with a reason.
+
+    Called once per integration step, so it keeps the subsystem contexts it reads (they live as
+    long as the root context) and reads the reference from the reference system's output port,
+    whose cached value the recorder and the controller share at that time.
+    """
 
     def __init__(self, ava: Any):
         self.ava = ava
@@ -87,8 +91,20 @@ class _Monitor:
         self.payload = ava.plant.systems.get("payload")
         self.subs = ava.plant.systems.get("sub_dynamics", [])
         self.traj = ava.scenario.trajectory
+        reference = getattr(ava, "reference", None)
+        self._ref_port = reference.GetOutputPort("reference") if reference is not None else None
+        self._root = None
         self.status = ExitStatus.COMPLETE
         self.message = ""
+
+    def _bind(self, root) -> None:
+        self._root = root
+        self._payload_ctx = self.payload.GetMyContextFromRoot(root)
+        self._sub_ctxs = [s.GetMyContextFromRoot(root) for s in self.subs]
+        self._ref_ctx = self.ava.reference.GetMyContextFromRoot(root) if self._ref_port is not None else None
+        # the sim plant's payload reads every sub-aircraft state through one input (a C++ multiplexer)
+        port = self.payload.GetInputPort("sub_states") if self.payload.HasInputPort("sub_states") else None
+        self._subs_port = port if port is not None and self.subs and port.HasValue(self._payload_ctx) else None
 
     def _stop(self, root, status: ExitStatus, detail: str) -> EventStatus:
         t = root.get_time()
@@ -99,20 +115,37 @@ class _Monitor:
     def __call__(self, root) -> EventStatus:
         if self.payload is None:
             return EventStatus.Succeeded()
-        x = self.payload.GetMyContextFromRoot(root).get_continuous_state_vector().CopyToVector()
-        if not np.all(np.isfinite(x)):
+        if root is not self._root:
+            self._bind(root)
+        x = self._payload_ctx.get_continuous_state_vector().CopyToVector().tolist()
+        if not all(map(math.isfinite, x)):
             return self._stop(root, ExitStatus.NONFINITE_STATE, "payload state")
-        e = float(np.linalg.norm(x[P] - self.traj.position(root.get_time())))
+        if self._ref_port is not None:
+            p_d = self._ref_port.Eval(self._ref_ctx)[0:3].tolist()
+        else:
+            p_d = self.traj.position(root.get_time()).tolist()
+        e = math.sqrt((x[0] - p_d[0]) ** 2 + (x[1] - p_d[1]) ** 2 + (x[2] - p_d[2]) ** 2)
         if e > self.max_pos:
             return self._stop(root, ExitStatus.POSITION_RUNAWAY, f"|e_p| = {e:.2f} m > {self.max_pos:g} m")
-        w = float(np.linalg.norm(x[W]))
+        w = math.sqrt(x[10] ** 2 + x[11] ** 2 + x[12] ** 2)
         if w > self.max_w:
             return self._stop(root, ExitStatus.ANGULAR_RATE_RUNAWAY, f"|w_0| = {w:.2f} rad/s > {self.max_w:g} rad/s")
-        for i, s in enumerate(self.subs):
-            xs = s.GetMyContextFromRoot(root).get_continuous_state_vector().CopyToVector()
-            if not np.all(np.isfinite(xs)):
+        if self._subs_port is not None:  # all sub-aircraft in one evaluation of the plant's own input
+            xs = self._subs_port.Eval(self._payload_ctx).reshape(-1, 7)
+            if not math.isfinite(float(xs.sum())):
+                i = int(np.flatnonzero(~np.isfinite(xs).all(axis=1))[0])
                 return self._stop(root, ExitStatus.NONFINITE_STATE, f"sub-aircraft {i + 1} state")
-            ws = float(np.linalg.norm(xs[4:7]))
+            ws = np.sqrt((xs[:, 4:7] ** 2).sum(axis=1))
+            if float(ws.max()) > self.max_sub:
+                i = int(np.argmax(ws > self.max_sub))
+                detail = f"sub-aircraft {i + 1}: |w| = {ws[i]:.1f} rad/s > {self.max_sub:g}"
+                return self._stop(root, ExitStatus.SUB_RATE_RUNAWAY, detail)
+            return EventStatus.Succeeded()
+        for i, ctx in enumerate(self._sub_ctxs):
+            xs = ctx.get_continuous_state_vector().CopyToVector().tolist()
+            if not all(map(math.isfinite, xs)):
+                return self._stop(root, ExitStatus.NONFINITE_STATE, f"sub-aircraft {i + 1} state")
+            ws = math.sqrt(xs[4] ** 2 + xs[5] ** 2 + xs[6] ** 2)
             if ws > self.max_sub:
                 return self._stop(
                     root, ExitStatus.SUB_RATE_RUNAWAY, f"sub-aircraft {i + 1}: |w| = {ws:.1f} rad/s > {self.max_sub:g}"
@@ -129,8 +162,14 @@ def settling_time(t: np.ndarray, err: np.ndarray, bound: float) -> float:
     return float(t[k]) if k < len(t) else math.inf
 
 
-def summarize(log: dict[str, np.ndarray], assembly: Any = None) -> dict[str, Any]:
-    """RMS / max errors over the run and its last 20 %, final errors, limit counts."""
+def summarize(log: dict[str, np.ndarray], assembly: Any = None, failures: Any = ()) -> dict[str, Any]:
+    """RMS / max errors over the run and its last 20 %, final errors, limit counts.
+
+    The limit counts (``cone_violation_samples``, ``thrust_saturation_samples``: samples × sub-aircraft
+    with the tilt past the joint cone, or the thrust command outside [T_min, T_max]) leave out a
+    sub-aircraft from its failure time on (``failures``: the scenario's :class:`Failure` list): a dead
+    vehicle's zero command or limp tilt is not a limit the allocator broke.
+    """
     e_p, e_R = tracking_errors(log)
     K = len(log["t"])
     k0 = int(math.floor(0.8 * K))
@@ -155,11 +194,19 @@ def summarize(log: dict[str, np.ndarray], assembly: Any = None) -> dict[str, Any
         "thrust_min_N": float(log["thrust"].min()),
     }
     if assembly is not None:
+        ids = [s.node_id for s in assembly.subs]
+        alive = np.ones_like(log["tilt"], dtype=bool)
+        for f in failures:
+            alive[log["t"] >= f.time, ids.index(f.node_id)] = False
         cone = np.array([s.cone_half_angle for s in assembly.subs])
-        out["cone_violation_samples"] = int(np.sum(log["tilt"] > cone[None, :]))
+        tilt = log["tilt"]
+        out["max_tilt_deg"] = float(np.degrees(np.max(np.where(alive, tilt, 0.0))))
+        out["cone_violation_samples"] = int(np.sum((tilt > cone[None, :]) & alive))
         tcmd = log["thrust_command"]
         out["thrust_saturation_samples"] = int(
-            np.sum((tcmd > assembly.thrust_max[None, :] + 1e-9) | (tcmd < assembly.thrust_min[None, :] - 1e-9))
+            np.sum(
+                ((tcmd > assembly.thrust_max[None, :] + 1e-9) | (tcmd < assembly.thrust_min[None, :] - 1e-9)) & alive
+            )
         )
     return out
 
@@ -215,7 +262,7 @@ def _run(
             break
     wall = time.perf_counter() - wall0
     log = ava.recorder.log() if ava.recorder is not None else {}
-    summary = summarize(log, ava.plant_assembly) if log else {}
+    summary = summarize(log, ava.plant_assembly, scenario.failures) if log else {}
     summary.update({"wall_time_s": wall, "sim_time_s": t, "realtime_factor": t / wall if wall > 0 else math.inf})
     summary["status"] = monitor.status.name
     msg = monitor.message or f"completed {t:.2f} s"

@@ -25,9 +25,19 @@ def test_tolerating_one_failure():
 
 
 def test_which_failures_the_geometry_tolerates():
-    assert tolerated_failures(load_assembly("prototype")) == 0  # 2 joints left: rank(N) = 5
-    assert tolerated_failures(load_assembly(str(ASSEMBLIES / "quad4.yaml"))) == 1
-    assert tolerated_failures(load_assembly(str(ASSEMBLIES / "hex6.yaml"))) == 3  # any 3 of 6 stay non-collinear
+    """By rank alone (limits ignored) and by the control margin within thrust limits and joint cones."""
+    expected = {  # name: (rank criterion, margin criterion)
+        "prototype": (0, 0),  # 2 joints left: rank(N) = 5
+        "quad4": (1, 0),  # square: the 40 N neighbours of a lost corner cannot carry 81.6 N, and its COM is on an edge
+        "tetra4": (1, 1),  # tetrahedron: a fifth of the weight to spare after any one loss
+        "hex6": (3, 1),  # any 3 of 6 stay non-collinear, but after some 2 losses the COM is outside the rest's reach
+    }
+    for name, (by_rank, by_margin) in expected.items():
+        asm = load_assembly(name if name == "prototype" else str(ASSEMBLIES / f"{name}.yaml"))
+        assert tolerated_failures(asm, "rank") == by_rank, name
+        assert tolerated_failures(asm) == by_margin, name
+    with pytest.raises(ValueError, match="criterion 'volume': choose 'margin' or 'rank'"):
+        tolerated_failures(load_assembly("prototype"), "volume")
 
 
 def test_bad_arguments():
@@ -38,3 +48,20 @@ def test_bad_arguments():
 def test_reliability_plot(tmp_path):
     p = plot_reliability({"n = 3, none tolerated": (3, 0), "n = 4, one tolerated": (4, 1)}, tmp_path / "fig16.png")
     assert p.stat().st_size > 20_000
+
+
+def test_ava_faults_reports_margins_and_reliability(capsys, tmp_path):
+    from ava_drake.cli import main
+
+    assert main(["faults", "--assembly", str(ASSEMBLIES / "tetra4.yaml"), "--plot", str(tmp_path / "r.png")]) == 0
+    out = capsys.readouterr().out.splitlines()
+    rows = [line.split() for line in out if line.strip().startswith("without")]
+    assert len(rows) == 4 and all(0.2 < float(r[4]) < 0.25 for r in rows)
+    assert "tolerated failures: 1 (by rank alone: 1)" in out
+    assert f"{loss_probability(4, 0.01, 1):.3g} tolerating 1" in out[-2]
+    assert (tmp_path / "r.png").stat().st_size > 20_000
+    assert main(["faults"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("cannot hover") == 3 and "tolerated failures: 0" in out
+    assert main(["faults", "--p", "2"]) == 2
+    assert capsys.readouterr().err == "ava: error: --p 2.0: a probability must be in [0, 1]\n"
