@@ -1,4 +1,4 @@
-"""ruff (lint) is part of the test suite, so CI fails on a lint error."""
+"""ruff (lint and format) is part of the test suite, so CI fails on a lint or format error."""
 
 from __future__ import annotations
 
@@ -21,3 +21,11 @@ def test_ruff_check_is_clean():
         text=True,
     )
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_ruff_format_is_clean():
+    local = Path(sys.executable).with_name("ruff")
+    ruff = str(local) if local.exists() else shutil.which("ruff")
+    assert ruff, "ruff is not installed: pip install -e '.[test]'"
+    r = subprocess.run([ruff, "format", "--check", "."], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, "run 'ruff format .':\n" + r.stdout + r.stderr
