@@ -75,20 +75,26 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def cmd_compare(args: argparse.Namespace) -> int:
+def _check_controllers_and_out(args: argparse.Namespace) -> None:
+    """``--controllers`` all registered, ``--out`` a directory or absent (ava compare, ava campaign)."""
     from diagrams import CONTROLLERS
+
+    unknown = [c for c in args.controllers if c not in CONTROLLERS]
+    if unknown:
+        raise AvaInputError(f"--controllers: unknown '{unknown[0]}'; choose from {', '.join(sorted(CONTROLLERS))}")
+    if args.out.exists() and not args.out.is_dir():
+        raise AvaInputError(f"--out '{args.out}' exists and is not a directory")
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
 
     from .compare import compare
     from .params import load_assembly
     from .scenarios import load_scenario
 
-    unknown = [c for c in args.controllers if c not in CONTROLLERS]
-    if unknown:
-        raise AvaInputError(f"--controllers: unknown '{unknown[0]}'; choose from {', '.join(sorted(CONTROLLERS))}")
+    _check_controllers_and_out(args)
     if args.seeds < 1:
         raise AvaInputError(f"--seeds {args.seeds}: give at least 1")
-    if args.out.exists() and not args.out.is_dir():
-        raise AvaInputError(f"--out '{args.out}' exists and is not a directory")
     assembly = load_assembly(args.assembly)
     for s in args.scenarios:
         load_scenario(s)  # validate every scenario before the first run
@@ -161,17 +167,12 @@ def _add_campaign(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
-    from diagrams import CONTROLLERS
 
     from .campaign import default_cluster, format_summary, parse_uncertainty, plan, run_campaign, summarize, write_csv
     from .params import load_assembly
     from .scenarios import load_scenario
 
-    unknown = [c for c in args.controllers if c not in CONTROLLERS]
-    if unknown:
-        raise AvaInputError(f"--controllers: unknown '{unknown[0]}'; choose from {', '.join(sorted(CONTROLLERS))}")
-    if args.out.exists() and not args.out.is_dir():
-        raise AvaInputError(f"--out '{args.out}' exists and is not a directory")
+    _check_controllers_and_out(args)
     if args.scheduler and (args.workers or args.serial):
         raise AvaInputError("--scheduler: the cluster's own workers run the campaign; drop --workers / --serial")
     unc = parse_uncertainty(args.uncertainty)

@@ -129,6 +129,15 @@ def _from_zero(ax, values: np.ndarray) -> None:
     ax.set_ylim(0.0, 1.15 * top if top > 0 else 1.0)
 
 
+def _error_panel(ax, t: np.ndarray, err: np.ndarray, title: str, unit: str, color: Any = None) -> None:
+    """An error trace (solid) from 0, titled and labelled, with its final / max / RMS in a corner."""
+    ax.plot(t, err, color=ACTUAL_COLOR if color is None else color)
+    ax.set_title(title)
+    ax.set_ylabel(f"error ({unit})")
+    _from_zero(ax, err)
+    _summary(ax, err, unit, ".3g")
+
+
 def _summary(ax, values: np.ndarray, unit: str, fmt: str) -> None:
     v = values[np.isfinite(values)]
     if v.size == 0:
@@ -203,18 +212,8 @@ def plot_tracking(log: dict, path: str | Path, title: str = "") -> Path:
         handles = [Line2D([], [], **_REF_STYLE), Line2D([], [], **_ACT_STYLE)]
         top[0].legend(handles, ["reference", "actual"], loc="best")
 
-        ax = bottom[0]
-        ax.plot(t, pos_err, color=ACTUAL_COLOR)
-        ax.set_title(r"position error $\|p - p_\mathrm{ref}\|$")
-        ax.set_ylabel("error (m)")
-        _from_zero(ax, pos_err)
-        _summary(ax, pos_err, "m", ".3g")
-        ax = bottom[1]
-        ax.plot(t, att_err, color=ACTUAL_COLOR)
-        ax.set_title(r"attitude error: angle of $R_\mathrm{ref}^\top R$")
-        ax.set_ylabel("error (deg)")
-        _from_zero(ax, att_err)
-        _summary(ax, att_err, "deg", ".3g")
+        _error_panel(bottom[0], t, pos_err, r"position error $\|p - p_\mathrm{ref}\|$", "m")
+        _error_panel(bottom[1], t, att_err, r"attitude error: angle of $R_\mathrm{ref}^\top R$", "deg")
 
         panels = iter(bottom[2:])
         for key, data in (("thrust", thrust), ("tilt", tilt)):
@@ -288,12 +287,7 @@ def plot_sub_attitude(log: dict, i: int, R_desired: np.ndarray, path: str | Path
             ax.set_ylabel(f"{name} (deg)")
         handles = [Line2D([], [], **_REF_STYLE), Line2D([], [], color=color, linestyle="-")]
         axes[0].legend(handles, ["setpoint", "actual"], loc="best")
-        ax = axes[3]
-        ax.plot(t, axis_err, color=color)
-        ax.set_title(r"thrust-axis error: angle of $R_d e_3$, $R e_3$")
-        ax.set_ylabel("error (deg)")
-        _from_zero(ax, axis_err)
-        _summary(ax, axis_err, "deg", ".3g")
+        _error_panel(axes[3], t, axis_err, r"thrust-axis error: angle of $R_d e_3$, $R e_3$", "deg", color)
         for ax in axes:
             ax.set_xlabel("t (s)")
         if K:
