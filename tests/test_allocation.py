@@ -184,3 +184,24 @@ def test_three_losing_one_cannot_hover_and_stops_with_a_reason():
     T_sum = r.log["thrust"][after][:-1].sum(axis=1)
     dt = np.diff(r.log["t"][after])
     assert np.all(dw / dt >= 0.9 * h * T_sum * np.cos(np.radians(55.0)) / I_a)
+
+
+def test_the_plant_reports_tilt_and_joint_limit():
+    """PayloadDynamics' joint_tilt / joint_at_limit ports: sub 1 tilted 60 deg about x (past the 55 deg cone),
+    sub 2 30 deg about y, sub 3 level; the platform itself rolled 10 deg (tilts are from its normal)."""
+    from ava_drake.rotations import rotmat_to_quat, rpy_to_rotmat
+    from ava_drake.state import sub_state
+    from ava_drake.systems import PayloadDynamics
+
+    R_WP = rpy_to_rotmat(np.radians([10.0, 0.0, 0.0]))
+    x0 = np.zeros(13)
+    x0[3:7] = rotmat_to_quat(R_WP)
+    plant = PayloadDynamics(ASM, x0)
+    ctx = plant.CreateDefaultContext()
+    rel = [np.radians([60.0, 0, 0]), np.radians([0, 30.0, 0]), np.zeros(3)]
+    subs = np.concatenate([sub_state(rotmat_to_quat(R_WP @ rpy_to_rotmat(r)), np.zeros(3)) for r in rel])
+    plant.GetInputPort("sub_states").FixValue(ctx, subs)
+    plant.GetInputPort("thrust").FixValue(ctx, np.full(3, 20.0))
+    tilt = plant.GetOutputPort("joint_tilt").Eval(ctx)
+    np.testing.assert_allclose(np.degrees(tilt), [60.0, 30.0, 0.0], atol=1e-6)
+    np.testing.assert_array_equal(plant.GetOutputPort("joint_at_limit").Eval(ctx), [1.0, 0.0, 0.0])

@@ -32,6 +32,8 @@ class PayloadDynamics(LeafSystem):
     Output ports:
       - ``payload_state`` (13): the continuous state.
       - ``applied_wrench`` (6): u_0 = N Y (F_0 in N, tau_0 in N·m, F1), eq. (5).
+      - ``joint_tilt`` (n): rad, each sub-aircraft's thrust axis from the platform normal.
+      - ``joint_at_limit`` (n): 1 where that tilt is past the joint's cone (the stop is hit), else 0.
     """
 
     def __init__(self, assembly: Assembly, initial_state: np.ndarray | None = None, joint_stops: bool = False):
@@ -61,6 +63,16 @@ class PayloadDynamics(LeafSystem):
         self._dist_port = self.DeclareVectorInputPort("disturbance_wrench", 6)
         self.DeclareStateOutputPort("payload_state", ContinuousStateIndex(0))
         self.DeclareVectorOutputPort("applied_wrench", 6, self._calc_wrench)
+        self.DeclareVectorOutputPort("joint_tilt", n, lambda c, o: o.SetFromVector(np.arccos(self._cos_tilt(c))))
+        self.DeclareVectorOutputPort(
+            "joint_at_limit", n, lambda c, o: o.SetFromVector((self._cos_tilt(c) < self._cos_cone).astype(float))
+        )
+
+    def _cos_tilt(self, context) -> np.ndarray:
+        """cos of each thrust axis' angle from the platform normal (n)."""
+        subs = self._sub_port.Eval(context).reshape(self._n, SUB_STATE_SIZE)
+        n_W = quat_to_rotmat(context.get_continuous_state_vector().CopyToVector()[Q])[:, 2]
+        return np.clip(quat_z_axes(subs[:, 0:4]) @ n_W, -1.0, 1.0)
 
     def _wrench(self, context, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         subs = self._sub_port.Eval(context).reshape(self._n, SUB_STATE_SIZE)
