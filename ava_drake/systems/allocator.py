@@ -8,7 +8,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from ..params import Assembly
-from ..rotations import cross3, quat_to_rotmat, rotmat_to_quat
+from ..rotations import cross3, quat_to_rotmat, rotmat_to_quat, rpy_to_rotmat
 from ..state import PAYLOAD_STATE_SIZE, Q
 
 # Below this thrust (N) the direction of Ȳ_i is meaningless; command the platform normal.
@@ -32,11 +32,8 @@ def held_wrench(N: np.ndarray, held: np.ndarray, R_WP: np.ndarray) -> tuple[np.n
 
 def level_setpoint(R_WP: np.ndarray, heading: float) -> np.ndarray:
     """q_WB_d level in world at the payload's heading turned by ``heading`` (rad): what PX4's hold flies."""
-    x = R_WP[:, 0] + 0.0
-    yaw = math.atan2(x[1], x[0]) + heading
-    return rotmat_to_quat(
-        np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0], [0, 0, 1.0]])
-    )
+    yaw = math.atan2(R_WP[1, 0], R_WP[0, 0]) + heading
+    return rotmat_to_quat(rpy_to_rotmat(np.array([0.0, 0.0, yaw])))
 
 
 def apply_held(
@@ -129,13 +126,14 @@ class PseudoInverseAllocator(LeafSystem):
         self, u: np.ndarray, R_WP: np.ndarray, avail: np.ndarray | None = None, held: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(T [n], q_WB_d [n,4], Ȳ [n,3]) for wrench ``u`` (F1) and payload attitude ``R_WP``."""
-        if held is not None and held.any():
+        holding = held is not None and held.any()
+        if holding:
             u_held, Y_held = held_wrench(self._N, held, R_WP)
             u = u - u_held
         Y = (self._pinv(avail) @ u).reshape(self._n, 3)
         T, R_d = thrust_vectors_to_setpoints(Y, R_WP, self._headings)
         q = np.array([rotmat_to_quat(R) for R in R_d])
-        if held is not None and held.any():
+        if holding:
             apply_held(T, q, Y, held, Y_held, R_WP, self._headings)
         return T, q, Y
 
@@ -299,12 +297,16 @@ class BoundedAllocator(LeafSystem):
         key = (u.tobytes(), q.tobytes(), avail.tobytes(), held.tobytes())
         if key != self._memo_key:
             R_WP = quat_to_rotmat(q)
-            u_held, Y_held = held_wrench(self._N, held, R_WP)
-            Y = self.allocate_vectors(u - u_held, avail)
+            holding = held.any()
+            if holding:
+                u_held, Y_held = held_wrench(self._N, held, R_WP)
+                u = u - u_held
+            Y = self.allocate_vectors(u, avail)
             T, R_d = thrust_vectors_to_setpoints(Y, R_WP, self._headings)
             # OSQP meets the polytope to its tolerance (1e-5): keep the magnitudes exactly inside the limits
             T = np.where(avail > 0.5, np.clip(T, self._thrust_min, self._thrust_max), 0.0)
             qd = np.array([rotmat_to_quat(R) for R in R_d])
-            apply_held(T, qd, Y, held, Y_held, R_WP, self._headings)
+            if holding:
+                apply_held(T, qd, Y, held, Y_held, R_WP, self._headings)
             self._memo_key, self._memo = key, (T, qd, Y)
         return self._memo

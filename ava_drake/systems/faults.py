@@ -75,10 +75,10 @@ class FailureMonitor(LeafSystem):
     def _calc_held(self, context, output) -> None:
         t = context.get_time()
         since = context.get_discrete_state(self._lost_since).get_value()
-        held = np.where(self._link_lost(context) & (t < self._detect), HOLD_THRUST_FRACTION * self._hover, 0.0)
         # PX4 counts COM_OF_LOSS_T from its last setpoint, about one bridge timeout before the loss was seen
-        held = np.where(t - since > COM_OF_LOSS_T - self._timeout, FAILSAFE_THRUST_FRACTION * self._hover, held)
-        output.SetFromVector(np.where(self._link_lost(context) & (t < self._detect), held, 0.0))
+        fraction = np.where(t - since > COM_OF_LOSS_T - self._timeout, FAILSAFE_THRUST_FRACTION, HOLD_THRUST_FRACTION)
+        holding = self._link_lost(context) & (t < self._detect)  # a motor failure holds nothing
+        output.SetFromVector(np.where(holding, fraction * self._hover, 0.0))
 
 
 def full_rank(assembly: Assembly, available: np.ndarray) -> bool:
