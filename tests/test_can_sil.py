@@ -3,21 +3,26 @@
 from __future__ import annotations
 
 import functools
+import math
+from collections.abc import Callable
 
 import can
 import numpy as np
 import pytest
 from conftest import cached_run
+from pydrake.math import RotationMatrix
+from pydrake.systems.framework import LeafSystem
 
 from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
 from ava_drake.simulation import ExitStatus, tracking_errors
-from hardware_interface.node import NodeMode
-from hardware_interface.protocol import Codec, MsgType, frame_id
+from hardware_interface.bus import SimClock
+from hardware_interface.protocol import Codec, Health, Heartbeat, Mode, MsgType, Setpoint, frame_id
 from hardware_interface.sil import parse_faults, run_sil
 
 ASM = load_assembly("prototype")
 PERIOD = 1.0 / 256.0  # s, the bridge's setpoint period and the nodes' update period
+DECODE = Codec(ASM)  # role "any": decodes both directions
 
 
 def rms(x: np.ndarray) -> float:
@@ -193,8 +198,115 @@ def test_node_receive_path_survives_1e5_random_frames():
     assert node.rejects.by_reason["UnknownFrameError"] > 0.2 * len(frames)
 
 
-def _run_bridge(bus: can.BusABC, duration: float) -> dict:
-    """A bridge alone on ``bus`` with constant level-hover commands for ``duration`` s; its stats."""
+class _CaptureBus(can.BusABC):
+    """A bus that keeps every frame the bridge sends, with the simulation time it was sent at.
+
+    ``fail(attempt)`` (attempts numbered from 1) says which send attempts raise ``CanOperationError``
+    (bus-off, full queue) instead; those frames are not kept.
+    """
+
+    def __init__(self, fail: Callable[[int], bool] | None = None):
+        self.fail = fail or (lambda k: False)
+        self.attempts = 0
+        self.frames: list[tuple[float, can.Message]] = []
+        self.clock = SimClock()
+        super().__init__(channel="capture")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.attempts += 1
+        if self.fail(self.attempts):
+            raise can.CanOperationError("bus-off (test)")
+        self.frames.append((self.clock.t, msg))
+
+    def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
+        return None, False
+
+    def decoded(self) -> list[tuple[float, object]]:
+        return [(t, DECODE.decode(m)) for t, m in self.frames]
+
+    def setpoints(self, node_id: int) -> list[tuple[float, Setpoint]]:
+        return [(t, m) for t, m in self.decoded() if isinstance(m, Setpoint) and m.node_id == node_id]
+
+
+def _yaw_quat(psi: float) -> np.ndarray:
+    """q_WB (w, x, y, z) of a rotation by ``psi`` about +z: (cos psi/2, 0, 0, sin psi/2)."""
+    return np.array([math.cos(psi / 2), 0.0, 0.0, math.sin(psi / 2)])
+
+
+YAW = [0.1, 0.2, 0.3]  # rad, node i's commanded heading (ENU)
+
+
+def _thrust_ramp(t: float) -> float:
+    """N, every node's thrust command at time t: distinct each period, so 'the last good one' is identifiable."""
+    return 10.0 + 4.0 * t
+
+
+class _Commands(LeafSystem):
+    """Attitude ``_yaw_quat(YAW[i])`` and thrust ``_thrust_ramp(t)`` for each node; node index ``bad`` gets
+    ``bad_value`` (a quaternion or a thrust, by ``bad_kind``) from ``t_bad`` on."""
+
+    def __init__(self, bad: int | None = None, t_bad: float = math.inf, bad_kind: str = "q", bad_value=None):
+        super().__init__()
+        self.bad, self.t_bad, self.bad_kind, self.bad_value = bad, t_bad, bad_kind, bad_value
+        self.DeclareVectorOutputPort("q", 4 * ASM.n, self._q)
+        self.DeclareVectorOutputPort("T", ASM.n, self._T)
+
+    def _is_bad(self, context, i: int, kind: str) -> bool:
+        return i == self.bad and kind == self.bad_kind and context.get_time() >= self.t_bad
+
+    def _q(self, context, out) -> None:
+        q = [self.bad_value if self._is_bad(context, i, "q") else _yaw_quat(YAW[i]) for i in range(ASM.n)]
+        out.SetFromVector(np.concatenate(q))
+
+    def _T(self, context, out) -> None:
+        T = [
+            self.bad_value if self._is_bad(context, i, "T") else _thrust_ramp(context.get_time()) for i in range(ASM.n)
+        ]
+        out.SetFromVector(np.array(T, dtype=float))
+
+
+class _Telemetry(LeafSystem):
+    """Emulated nodes: every period each node's ATT_TELEM straight into the bridge's store (no thread, so
+    the timing is exact), except node ``cut_node``'s over ``[t0, t1)``. A publish event at t_k runs at the
+    end of the step reaching t_k, before the bridge's discrete update at t_k: the update at t_k sees it."""
+
+    def __init__(self, bridge, cut_node: int, t0: float, t1: float):
+        super().__init__()
+        self.bridge, self.cut, self.t0, self.t1 = bridge, cut_node, t0, t1
+        self.counter = 0
+        self.DeclarePeriodicPublishEvent(PERIOD, 0.0, self._send)
+
+    def _send(self, context) -> None:
+        t = context.get_time()
+        self.counter = (self.counter + 1) % 16  # a node counts on while its frames are lost
+        for nid in [s.node_id for s in ASM.subs]:
+            if nid == self.cut and self.t0 <= t < self.t1:
+                continue
+            self.bridge.store.on_message_received(DECODE.encode_att_telem(nid, np.eye(3), 10.0, self.counter))
+
+
+class _Probe(LeafSystem):
+    """Samples a vector port half a period after each bridge update: (t, value) rows."""
+
+    def __init__(self, size: int):
+        super().__init__()
+        self.rows: list[tuple[float, np.ndarray]] = []
+        self._u = self.DeclareVectorInputPort("u", size)
+        self.DeclarePeriodicPublishEvent(PERIOD, 0.5 * PERIOD, self._record)
+
+    def _record(self, context) -> None:
+        self.rows.append((context.get_time(), self._u.Eval(context).copy()))
+
+
+def _run_bridge(
+    bus: can.BusABC,
+    duration: float,
+    commands: LeafSystem | None = None,
+    telemetry: Callable[[object], LeafSystem] | None = None,
+    probe: bool = False,
+) -> tuple[object, _Probe | None]:
+    """A bridge alone on ``bus`` (no Notifier thread) with ``commands`` (default: constant level hover at
+    20 N) for ``duration`` s; ``telemetry(bridge)`` adds a telemetry source; ``probe`` samples link_health."""
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
@@ -202,39 +314,184 @@ def _run_bridge(bus: can.BusABC, duration: float) -> dict:
     from hardware_interface.bridge import CanBridge
 
     b = DiagramBuilder()
-    br = b.AddSystem(CanBridge(ASM, bus, period=PERIOD, notifier=False))
-    q = b.AddSystem(ConstantVectorSource(np.tile([1.0, 0, 0, 0], 3)))
-    t = b.AddSystem(ConstantVectorSource(np.full(3, 20.0)))
-    b.Connect(q.get_output_port(), br.GetInputPort("attitude_command"))
-    b.Connect(t.get_output_port(), br.GetInputPort("thrust_command"))
+    br = b.AddSystem(CanBridge(ASM, bus, period=PERIOD, notifier=False, clock=getattr(bus, "clock", None)))
+    if commands is None:
+        q = b.AddSystem(ConstantVectorSource(np.tile([1.0, 0, 0, 0], 3))).get_output_port()
+        t = b.AddSystem(ConstantVectorSource(np.full(3, 20.0))).get_output_port()
+    else:
+        b.AddSystem(commands)
+        q, t = commands.GetOutputPort("q"), commands.GetOutputPort("T")
+    b.Connect(q, br.GetInputPort("attitude_command"))
+    b.Connect(t, br.GetInputPort("thrust_command"))
+    if telemetry is not None:
+        b.AddSystem(telemetry(br))
+    pr = None
+    if probe:
+        pr = b.AddSystem(_Probe(ASM.n))
+        b.Connect(br.GetOutputPort("link_health"), pr.get_input_port())
     Simulator(b.Build()).AdvanceTo(duration)
-    return br.stats()
+    return br, pr
+
+
+# Frames offered in 1 s (AdvanceTo(1.0)): setpoint updates at k/256 for k = 0..255 (the update due at 1.0 would
+# start the next step) x 3 nodes = 768, and the central heartbeat at 0 s and 1 s (a publish at the final time
+# is dispatched) = 2; 770 in all.
+SETPOINTS_1S = 256
+FRAMES_1S = 3 * SETPOINTS_1S + 2
 
 
 def test_bridge_send_errors_are_counted_and_retried_never_raised():
-    """A bus that raises CanOperationError (bus-off, full queue) on every other send."""
+    """Every even send attempt raises (bus-off). Attempt 1 carries frame 1; every later frame meets a failing
+    attempt first (2j) and goes out on its retry (2j + 1): all 770 frames sent, 769 errors, no retry failed,
+    1 + 2 * 769 attempts. Without the retry every other frame would be lost (385 sent)."""
+    bus = _CaptureBus(fail=lambda k: k % 2 == 0)
+    br, _ = _run_bridge(bus, 1.0)
+    st = br.stats()
+    assert (st["sent"], st["send_errors"], st["send_retries_failed"]) == (FRAMES_1S, FRAMES_1S - 1, 0)
+    assert bus.attempts == 1 + 2 * (FRAMES_1S - 1) and len(bus.frames) == FRAMES_1S
+    for nid in (1, 2, 3):
+        sps = bus.setpoints(nid)
+        # one per period, in order: times k/256 and counters (k + 1) mod 16 for k = 0..255
+        assert [t for t, _ in sps] == [k * PERIOD for k in range(SETPOINTS_1S)]
+        assert [m.counter for _, m in sps] == [(k + 1) % 16 for k in range(SETPOINTS_1S)]
 
-    class Flaky(can.BusABC):
-        def __init__(self):
-            self.k = 0
-            self.ok = 0
-            super().__init__(channel="flaky")
 
-        def send(self, msg, timeout=None):
-            self.k += 1
-            if self.k % 2 == 0:
-                raise can.CanOperationError("bus-off (test)")
-            self.ok += 1
+def test_a_bus_off_burst_loses_exactly_the_frames_whose_retry_also_fails():
+    """Attempts 101..110 raise. Frames 1..100 go out first time; frame 101 tries 101 and 102 (both fail: lost),
+    ... frame 105 tries 109 and 110 (lost); frame 106 goes out on attempt 111. So 5 frames lost, 10 errors, 5
+    failed retries, 765 sent. Send order: the heartbeat at t = 0 is frame 1 (Initialize dispatches the publish
+    at t = 0 before the first update), then period k's setpoints for nodes 1, 2, 3 are frames 3k + 2..3k + 4:
+    frames 101..105 are period 33 (nodes 1, 2, 3) and period 34 (nodes 1, 2)."""
+    bus = _CaptureBus(fail=lambda k: 101 <= k <= 110)
+    br, _ = _run_bridge(bus, 1.0)
+    st = br.stats()
+    assert (st["sent"], st["send_errors"], st["send_retries_failed"]) == (FRAMES_1S - 5, 10, 5)
+    missing = {nid: sorted(set(range(SETPOINTS_1S)) - {round(t / PERIOD) for t, _ in bus.setpoints(nid)})
+               for nid in (1, 2, 3)}  # fmt: skip
+    assert missing == {1: [33, 34], 2: [33, 34], 3: [33]}
 
-        def _recv_internal(self, timeout):
-            return None, False
 
-    bus = Flaky()
-    st = _run_bridge(bus, 1.0)
-    assert st["send_errors"] > 0 and st["sent"] == bus.ok
-    assert st["sent"] >= 3 * 128  # every setpoint got through on its retry
-    assert st["send_retries_failed"] == 0
-    assert NodeMode.FAILSAFE == 4
+def test_full_receive_queue_is_a_counted_send_error():
+    """python-can's virtual bus raises CanOperationError when a receiver's queue is full: counted, no crash.
+
+    In 0.5 s the bridge offers 128 periods x 3 setpoints + the heartbeat at 0 = 385 frames; the never-read
+    receiver holds 10, so the other 375 fail on both attempts: 750 errors, 375 failed retries."""
+    ch = "test-full-queue"
+    tx = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    stuck = can.Bus(interface="virtual", channel=ch, receive_own_messages=False, rx_queue_size=10)  # never read
+    try:
+        br, _ = _run_bridge(tx, 0.5)
+        st = br.stats()
+        assert (st["sent"], st["send_errors"], st["send_retries_failed"]) == (10, 2 * 375, 375)
+    finally:
+        tx.shutdown()
+        stuck.shutdown()
+
+
+@pytest.mark.parametrize(
+    ("kind", "value"),
+    [("q", np.full(4, np.nan)), ("q", np.zeros(4)), ("q", np.array([1.0, np.inf, 0, 0])), ("T", np.nan),
+     ("T", np.inf)],
+    ids=["nan-quaternion", "zero-quaternion", "inf-quaternion", "nan-thrust", "inf-thrust"],
+)  # fmt: skip
+def test_a_bad_command_is_replaced_by_the_last_good_one_and_counted(kind, value):
+    """Node index 1 (node 2) commands garbage from t = 0.5 s = period 128 on. Its frames from then on carry its
+    last good command, period 127's: yaw 0.2 rad and T = 10 + 4 * 127/256 = 11.984375 N (decoded back from
+    the wire, to its quantum: 40 N / 4095 / 2 in thrust); the other nodes keep the ramp; 128 periods
+    (128..255) replaced, each counted once."""
+    bus = _CaptureBus()
+    br, _ = _run_bridge(bus, 1.0, commands=_Commands(bad=1, t_bad=0.5, bad_kind=kind, bad_value=value))
+    assert sum(br.stats()["encode_rejects"].values()) == 128
+    q_tol = 0.5 * 40.0 / 4095 + 1e-9  # N: half the 12-bit quantum of node 2's thrust_max
+    for i, nid in enumerate((1, 2, 3)):
+        sps = bus.setpoints(nid)
+        assert len(sps) == SETPOINTS_1S  # a replaced command is still sent
+        R_expected = RotationMatrix.MakeZRotation(YAW[i]).matrix()  # (pydrake, not the codec)
+        for t, m in sps:
+            t_cmd = 127 * PERIOD if (i == 1 and t >= 0.5) else t
+            assert m.thrust == pytest.approx(_thrust_ramp(t_cmd), abs=q_tol), (nid, t)
+            np.testing.assert_allclose(m.R_WB_d, R_expected, atol=2e-4)
+    assert bus.setpoints(2)[-1][1].thrust == pytest.approx(11.984375, abs=q_tol)
+
+
+def test_thrust_commands_outside_the_limits_are_clamped_not_dropped():
+    """-5 N goes out as 0 and 1.5 thrust_max as thrust_max (40 N); the commands are still sent, none replaced."""
+
+    class Clamp(_Commands):
+        def _T(self, context, out) -> None:
+            out.SetFromVector(np.array([-5.0, 60.0, 20.0]))
+
+    bus = _CaptureBus()
+    br, _ = _run_bridge(bus, 0.1, commands=Clamp())
+    assert br.stats()["encode_rejects"] == {}
+    assert {round(m.thrust, 9) for _, m in bus.setpoints(1)} == {0.0}
+    assert {round(m.thrust, 9) for _, m in bus.setpoints(2)} == {40.0}
+
+
+def test_link_health_marks_only_the_silent_node_lost_and_recovers_when_its_telemetry_returns():
+    """Node 2's ATT_TELEM is cut over [2, 3) s; nodes 1 and 3 report every period.
+
+    Node 2's last frame is period 511's (t = 511/256 s), seen by that period's update. The bridge marks it lost
+    at the first update with t - 511/256 > telemetry_timeout = 0.1 s: k > 511 + 25.6, k = 537, t = 537/256 =
+    2.09766 s. Its next frame is period 768's (t = 3.0 s) and its counter is new (257 frames later, 257 mod 16 =
+    1 ahead), so the update at 3.0 s marks it healthy again: lost for exactly [537/256, 3) s, one link loss."""
+    bus = _CaptureBus()
+    br, pr = _run_bridge(bus, 4.0, telemetry=lambda b: _Telemetry(b, cut_node=2, t0=2.0, t1=3.0), probe=True)
+    t = np.array([r[0] for r in pr.rows]) - 0.5 * PERIOD  # the update each sample shows
+    health = np.array([r[1] for r in pr.rows])
+    assert len(t) == 4 * 256
+    lost = t[health[:, 1] < 0.5]
+    assert lost.size == 768 - 537
+    assert lost[0] == pytest.approx(537 * PERIOD, abs=1e-9) and lost[-1] == pytest.approx(767 * PERIOD, abs=1e-9)
+    assert np.all(health[:, [0, 2]] == 1.0)  # nodes 1 and 3: healthy from their first frame at t = 0
+    assert br.stats()["link_losses"] == 1
+    # frames published at k/256 for k = 0..1024 (the publish at the final time is dispatched); node 2 lost 256
+    assert br.store.nodes[2].att_seq == 1025 - 256 and br.store.nodes[1].att_seq == 1025
+
+
+def test_the_central_heartbeat_goes_out_at_1_hz_with_the_protocol_fields():
+    """In 2.5 s: HEARTBEATs at 0, 1 and 2 s from node 0, ID priority 16 | type 0x0A01 | node 0 = 0x100A0100
+    (extended), payload (DBC: uptime u32 at bit 0, health u8 at 32, mode u8 at 40, vendor u16 at 48, little
+    endian) = uptime k s, health OK (0), mode OFFBOARD (2), vendor 0: bytes k 0 0 0 0 2 0 0."""
+    bus = _CaptureBus()
+    _run_bridge(bus, 2.5)
+    hb = [(t, m) for t, m in bus.frames if m.arbitration_id == 0x100A0100]
+    assert [t for t, _ in hb] == [0.0, 1.0, 2.0]
+    for k, (_, m) in enumerate(hb):
+        assert m.is_extended_id and m.dlc == 8
+        assert bytes(m.data) == bytes([k, 0, 0, 0, 0, 2, 0, 0])
+        d = DECODE.decode(m)
+        assert isinstance(d, Heartbeat) and (d.node_id, d.uptime_s, d.health, d.mode) == (
+            0,
+            k,
+            Health.OK,
+            Mode.OFFBOARD,
+        )
+    assert len(bus.frames) == 3 * 640 + 3  # and nothing else but the setpoints of periods 0..639
+
+
+def test_a_node_heartbeat_updates_its_state_and_uptime_going_backwards_is_a_restart():
+    """Node 2 reports uptime 5 s then 6 s (no restart), then 3 s: one restart of node 2 only, and its counters
+    start afresh: an ATT_TELEM with the counter last accepted (a repeat before the restart) is accepted after."""
+    from hardware_interface.bridge import TelemetryStore
+
+    store = TelemetryStore(Codec(ASM, role="central"), [1, 2, 3])
+    att = [DECODE.encode_att_telem(2, np.eye(3), 10.0, 7), DECODE.encode_att_telem(2, np.eye(3), 10.0, 7)]
+    for m in att:
+        store.on_message_received(m)
+    assert store.nodes[2].att_seq == 1 and store.counters.repeated == 1  # the second 7 is a repeat
+    store.on_message_received(DECODE.encode_heartbeat(2, 5, Health.OK, Mode.OFFBOARD))
+    assert (store.nodes[2].uptime, store.nodes[2].mode) == (5, Mode.OFFBOARD)
+    assert store.nodes[1].uptime is None and store.nodes[3].uptime is None
+    store.on_message_received(DECODE.encode_heartbeat(2, 6, Health.OK, Mode.HOLD))
+    assert (store.nodes[2].uptime, store.nodes[2].mode, store.restarts[2]) == (6, Mode.HOLD, 0)
+    store.on_message_received(DECODE.encode_heartbeat(2, 6, Health.OK, Mode.HOLD))  # same uptime: no restart
+    assert store.restarts == {1: 0, 2: 0, 3: 0}
+    store.on_message_received(DECODE.encode_heartbeat(2, 3, Health.OK, Mode.ARMED))
+    assert store.restarts == {1: 0, 2: 1, 3: 0}
+    assert (store.nodes[2].uptime, store.nodes[2].mode) == (3, Mode.ARMED)
+    store.on_message_received(att[0])  # counter 7 again: new after the restart
+    assert store.nodes[2].att_seq == 2 and store.counters.repeated == 1
 
 
 # --------------------------------------------------------------------- the fault injector itself, and full queues
@@ -262,21 +519,6 @@ def test_fault_injector_delays_and_cuts_by_simulation_time():
     finally:
         fb.shutdown()
         b.shutdown()
-
-
-def test_full_receive_queue_is_a_counted_send_error():
-    """python-can's virtual bus raises CanOperationError when a receiver's queue is full: counted, no crash."""
-
-    ch = "test-full-queue"
-    tx = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
-    stuck = can.Bus(interface="virtual", channel=ch, receive_own_messages=False, rx_queue_size=10)  # never read
-    try:
-        st = _run_bridge(tx, 0.5)
-        assert st["sent"] == 10  # the queue's size
-        assert st["send_errors"] > 100 and st["send_retries_failed"] > 50
-    finally:
-        tx.shutdown()
-        stuck.shutdown()
 
 
 def test_can_sil_cli_bad_input_is_one_line():
