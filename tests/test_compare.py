@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
+import json
 import os
 import subprocess
 import sys
@@ -15,21 +18,77 @@ from ava_drake.plotting import tracking_errors
 from ava_drake.scenarios import load_scenario
 
 
+def observed_inputs(ava, times: np.ndarray) -> dict[str, np.ndarray | None]:
+    """What the run's own disturbance source and sensor output at ``times``: the disturbance wrench and the
+    sub-aircraft disturbances [len(times), 6 + 3n], and the sensor's measured-minus-true position, velocity and
+    rate [len(times), 9] for a fixed true state (None where the scenario has no disturbance or noise)."""
+    out: dict[str, np.ndarray | None] = {"disturbance": None, "noise": None}
+    dist = ava.plant.systems.get("disturbance")
+    if dist is not None:
+        ctx = dist.CreateDefaultContext()
+        rows = []
+        for t in times:
+            ctx.SetTime(float(t))
+            rows.append(
+                np.concatenate(
+                    [
+                        dist.GetOutputPort("disturbance_wrench").Eval(ctx),
+                        dist.GetOutputPort("sub_disturbance").Eval(ctx),
+                    ]
+                )
+            )
+        out["disturbance"] = np.array(rows)
+    if ava.sensor is not None:
+        ctx = ava.sensor.CreateDefaultContext()
+        x = np.zeros(13)
+        x[0:3], x[3] = [0.5, -0.2, 1.0], 1.0
+        ava.sensor.GetInputPort("payload_state").FixValue(ctx, x)
+        rows = []
+        for t in times:
+            ctx.SetTime(float(t))
+            y = ava.sensor.GetOutputPort("payload_state_measured").Eval(ctx)
+            rows.append(np.concatenate([y[0:3] - x[0:3], y[7:13] - x[7:13]]))
+        out["noise"] = np.array(rows)
+    return out
+
+
 @pytest.fixture(scope="module")
 def compare_dir(tmp_path_factory):
+    """``ava compare`` in this process (as ``ava_drake.cli.main``), with a spy on each run: the scenario's seeds
+    and what its disturbance source and sensor produced."""
+    import ava_drake.compare as compare_mod
+    from ava_drake.cli import main
+
     out = tmp_path_factory.mktemp("compare")
-    env = {**os.environ, "MPLBACKEND": "Agg"}
-    r = subprocess.run(
-        [sys.executable, "-m", "ava_drake.cli", "compare", "--scenarios", "hover", "hover-wind", "--seeds", "2",
-         "--duration", "1.5", "--out", str(out), "--quiet"],
-        capture_output=True, text=True, env=env, timeout=600,
-    )  # fmt: skip
-    assert r.returncode == 0, r.stderr
-    return out, r.stdout
+    calls: list[dict] = []
+    real = compare_mod.run_simulation
+
+    def spy(assembly, scenario, controller, *args, **kwargs):
+        r = real(assembly, scenario, controller, *args, **kwargs)
+        calls.append(
+            {
+                "scenario": scenario.name,
+                "controller": controller,
+                "disturbance_seed": scenario.disturbance.seed,
+                "noise_seed": scenario.noise.seed,
+                **observed_inputs(r.ava, r.log["t"][::8]),
+            }
+        )
+        return r
+
+    stdout = io.StringIO()
+    with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(stdout):
+        mp.setattr(compare_mod, "run_simulation", spy)
+        rc = main(
+            ["compare", "--scenarios", "hover", "hover-wind", "--seeds", "2", "--duration", "1.5", "--out", str(out),
+             "--quiet"]
+        )  # fmt: skip
+    assert rc == 0
+    return out, stdout.getvalue(), calls
 
 
 def test_report_files_and_one_row_per_run(compare_dir):
-    out, stdout = compare_dir
+    out, stdout, _ = compare_dir
     rows = list(csv.DictReader((out / "results.csv").open()))
     # hover has no random element: one seed; hover-wind: two seeds; two controllers each
     assert [(r["scenario"], r["seed"], r["controller"]) for r in rows] == [
@@ -45,7 +104,7 @@ def test_report_files_and_one_row_per_run(compare_dir):
 
 
 def test_report_numbers_are_recomputed_from_the_logs(compare_dir):
-    out, _ = compare_dir
+    out, _, _ = compare_dir
     rows = list(csv.DictReader((out / "results.csv").open()))
     for r in rows:
         log = dict(np.load(out / "logs" / f"{r['scenario']}_seed{r['seed']}_{r['controller']}.npz"))
@@ -62,7 +121,7 @@ def test_report_numbers_are_recomputed_from_the_logs(compare_dir):
 
 
 def test_both_controllers_see_identical_conditions(compare_dir):
-    out, _ = compare_dir
+    out, _, _ = compare_dir
     a = dict(np.load(out / "logs" / "hover-wind_seed1_tlc.npz"))
     b = dict(np.load(out / "logs" / "hover-wind_seed1_mpc.npz"))
     np.testing.assert_array_equal(a["t"], b["t"])
@@ -73,6 +132,52 @@ def test_both_controllers_see_identical_conditions(compare_dir):
     s0, s1 = load_scenario("hover-wind"), seeded(load_scenario("hover-wind"), 1)
     assert s1.disturbance.seed == s0.disturbance.seed + 1 and s1.noise.seed == s0.noise.seed + 1
     assert s1.disturbance.force_bound == s0.disturbance.force_bound
+
+
+def _call(calls: list[dict], scenario: str, controller: str, k: int) -> dict:
+    """The k-th run of (scenario, controller) in call order (k = the seed index)."""
+    return [c for c in calls if c["scenario"] == scenario and c["controller"] == controller][k]
+
+
+def test_both_controllers_of_a_seed_get_the_same_seeds_disturbance_and_noise(compare_dir):
+    """hover-wind.yaml sets disturbance seed 7 and noise seed 11; seed index s offsets both by s. For each s both
+    controllers' runs get those seeds (in the run and in the log's meta) and their disturbance sources and
+    sensors output the same signals, sample for sample."""
+    out, _, calls = compare_dir
+    assert len(calls) == 6
+    for s in (0, 1):
+        a, b = _call(calls, "hover-wind", "tlc", s), _call(calls, "hover-wind", "mpc", s)
+        assert (a["disturbance_seed"], a["noise_seed"]) == (b["disturbance_seed"], b["noise_seed"]) == (7 + s, 11 + s)
+        np.testing.assert_array_equal(a["disturbance"], b["disturbance"])
+        np.testing.assert_array_equal(a["noise"], b["noise"])
+        metas = [
+            json.loads(str(np.load(out / "logs" / f"hover-wind_seed{s}_{c}.npz")["meta"]))["scenario"]
+            for c in ("tlc", "mpc")
+        ]
+        assert metas[0]["disturbance"] == metas[1]["disturbance"] and metas[0]["noise"] == metas[1]["noise"]
+        assert metas[0]["disturbance"]["seed"] == 7 + s and metas[0]["noise"]["seed"] == 11 + s
+    # hover has neither: one seed, no disturbance source, no sensor noise, for both controllers
+    for c in ("tlc", "mpc"):
+        h = _call(calls, "hover", c, 0)
+        assert h["disturbance"] is None and h["noise"] is None
+
+
+def test_different_seeds_get_different_disturbance_and_noise(compare_dir):
+    """Seeds 0 and 1 of hover-wind: the disturbance signals differ (the force is bounded by 6 N and half of it
+    is a bias of random direction, so two seeds' forces differ by a good part of that: measured max |delta f|
+    5.93 N over the 1.5 s, sampled every 1/64 s), and the position noise samples (sigma 0.01 m each) are
+    independent: their difference has an RMS of about sqrt(2) * 0.01 = 0.0141 m (measured 0.0141 m)."""
+    _, _, calls = compare_dir
+    a, b = _call(calls, "hover-wind", "tlc", 0), _call(calls, "hover-wind", "tlc", 1)
+    df = np.linalg.norm(a["disturbance"][:, 0:3] - b["disturbance"][:, 0:3], axis=1)
+    assert df.max() > 3.0
+    dn = a["noise"][:, 0:3] - b["noise"][:, 0:3]
+    assert 0.007 < float(np.sqrt(np.mean(dn**2))) < 0.028
+    # the signals are there at all: |force| up to its 6 N bound (measured max 3.65 N), position noise RMS near
+    # its sigma 0.01 m (measured 0.0101 m over 96 samples)
+    f = np.linalg.norm(a["disturbance"][:, 0:3], axis=1)
+    assert 1.8 < f.max() <= 6.0 + 1e-9
+    assert 0.005 < float(np.sqrt(np.mean(a["noise"][:, 0:3] ** 2))) < 0.02
 
 
 def test_bad_compare_input_is_one_line_exit_2(tmp_path):
