@@ -39,7 +39,6 @@ __all__ = [
     "rotmat_to_rpy",
     "rpy_rates_to_body_rates",
     "rotation_angle",
-    "attitude_error_vector",
     "quat_derivative",
     "quat_z_axes",
     "cross3",
@@ -228,12 +227,6 @@ def rotation_angle(R_AB: np.ndarray) -> float:
     """Angle in rad (0..pi) of the rotation ``R_AB``."""
     c = 0.5 * (float(R_AB[0, 0] + R_AB[1, 1] + R_AB[2, 2]) - 1.0)
     return math.acos(min(max(c, -1.0), 1.0)) if c == c else math.nan
-
-
-def attitude_error_vector(R: np.ndarray, R_d: np.ndarray) -> np.ndarray:
-    """Geometric attitude error ``e_R = ½ (R_dᵀ R − Rᵀ R_d)^∨`` of the paper (Sect. 3.2.1)."""
-    E = R_d.T @ R
-    return 0.5 * vee(E - E.T)
 
 
 def quat_derivative(q: np.ndarray, w_B: np.ndarray) -> np.ndarray:
