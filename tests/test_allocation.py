@@ -90,6 +90,15 @@ def test_aggressive_manoeuvre_pinv_breaks_the_joints_bounded_does_not():
     assert bounded.status is ExitStatus.COMPLETE, bounded.message
     assert bounded.summary["cone_violation_samples"] == 0
     assert bounded.summary["thrust_saturation_samples"] == 0
+    # N⁺ asks for more than the 40 N a quadrotor has: count, per vehicle and sample, the logged commands outside
+    # the prototype's [1 N, 40 N] (no failure in this scenario, so every sample counts)
+    tcmd = pinv.log["thrust_command"]
+    outside = sum(1 for row in tcmd for T in row if T > 40.0 + 1e-9 or T < 1.0 - 1e-9)
+    assert outside > 300  # measured 1637 of 3 x 10972 samples (the run stops at 21.4 s)
+    assert pinv.summary["thrust_saturation_samples"] == outside
+    assert (
+        tcmd.max() > 45.0
+    )  # the commands themselves, not the clamped thrust (measured peak 223 N, late in the runaway)
     assert bounded.summary["max_tilt_deg"] < 55.0
     e_p, e_R = tracking_errors(bounded.log)
     assert np.sqrt(np.mean(e_p**2)) < 0.4 and e_R.max() < 5.0  # measured 0.285 m, 3.74 deg
@@ -184,6 +193,24 @@ def test_three_losing_one_cannot_hover_and_stops_with_a_reason():
     T_sum = r.log["thrust"][after][:-1].sum(axis=1)
     dt = np.diff(r.log["t"][after])
     assert np.all(dw / dt >= 0.9 * h * T_sum * np.cos(np.radians(55.0)) / I_a)
+    # the safe mode's reference (SafeModeReference): from the first TLC tick after detection at 4.1 s (the tick
+    # 525/128 = 4.1015625 s) it holds the measured x, y and heading of that instant, descends at 0.3 m/s from
+    # the measured height, level, at rest otherwise
+    t, L = r.log["t"], r.log
+    t_e = safe.engaged_at
+    k = int(np.argmin(np.abs(t - t_e)))
+    assert abs(t[k] - t_e) < 1e-9
+    before, on = t < 4.1, t > t_e + 1e-9
+    np.testing.assert_allclose(L["p0_ref"][before], np.tile([0.0, 0.0, 1.5], (before.sum(), 1)), atol=1e-12)
+    np.testing.assert_allclose(L["p0_ref"][on][:, :2], np.tile(L["p0"][k, :2], (on.sum(), 1)), atol=1e-12)
+    np.testing.assert_allclose(L["p0_ref"][on][:, 2], L["p0"][k, 2] - 0.3 * (t[on] - t_e), atol=1e-9)
+    np.testing.assert_allclose(L["v0_ref"][on], np.tile([0.0, 0.0, -0.3], (on.sum(), 1)), atol=1e-12)
+    np.testing.assert_allclose(L["w0_ref"][on], 0.0, atol=1e-12)
+    yaw = np.arctan2(L["R0"][k][1, 0], L["R0"][k][0, 0])
+    Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(L["R0_ref"][on], np.tile(Rz, (on.sum(), 1, 1)), atol=1e-9)
+    drop = L["p0_ref"][k + 1, 2] - L["p0_ref"][-1, 2]
+    assert drop > 0.2  # measured 0.279 m: the reference does go down before the run stops
 
 
 def test_the_plant_reports_tilt_and_joint_limit():
@@ -205,3 +232,178 @@ def test_the_plant_reports_tilt_and_joint_limit():
     tilt = plant.GetOutputPort("joint_tilt").Eval(ctx)
     np.testing.assert_allclose(np.degrees(tilt), [60.0, 30.0, 0.0], atol=1e-6)
     np.testing.assert_array_equal(plant.GetOutputPort("joint_at_limit").Eval(ctx), [1.0, 0.0, 0.0])
+
+
+# --------------------------------------------------------------------------- eq. (27) with Remark 4's yaw, by hand
+def _rot(rpy_deg) -> np.ndarray:
+    from pydrake.math import RollPitchYaw, RotationMatrix
+
+    return RotationMatrix(RollPitchYaw(np.radians(rpy_deg))).matrix()
+
+
+def test_heading_gives_the_desired_attitude_by_hand():
+    """R_WP = I, heading h = 30°, thrust tilted by a = 0.4 rad about y: Y = T (sin a, 0, cos a).
+    z = (sin a, 0, cos a); the heading direction x_ref = (cos h, sin h, 0) has x_ref·z = cos h sin a, so its
+    projection onto the plane normal to z is x_ref − (cos h sin a) z = (cos h cos²a, sin h, −cos h sin a cos a),
+    of norm √(cos²h cos²a + sin²h); y = z × x. With the platform turned by R_WP every vector of the construction
+    is R_WP times its F1 value (rotations commute with projections and cross products): R_d = R_WP R_d(I)."""
+    from ava_drake.systems.allocator import thrust_vectors_to_setpoints
+
+    a, h, T = 0.4, np.radians(30.0), 17.0
+    c, s = np.cos(h), np.sin(h)
+    z = np.array([np.sin(a), 0.0, np.cos(a)])
+    x = np.array([c * np.cos(a) ** 2, s, -c * np.sin(a) * np.cos(a)]) / np.sqrt(c**2 * np.cos(a) ** 2 + s**2)
+    R_hand = np.column_stack([x, np.cross(z, x), z])
+    Y = np.array([T * z, [0.0, 0.0, 5.0]])  # the 2nd: vertical thrust at heading −120° gives Rz(−120°)
+    for R_WP in (np.eye(3), _rot([10.0, -20.0, 70.0])):
+        Ts, R_d = thrust_vectors_to_setpoints(Y, R_WP, np.radians([30.0, -120.0]))
+        np.testing.assert_allclose(Ts, [T, 5.0], atol=1e-12)
+        np.testing.assert_allclose(R_d[0], R_WP @ R_hand, atol=1e-12)
+        np.testing.assert_allclose(R_d[1], R_WP @ _rot([0.0, 0.0, -120.0]), atol=1e-12)
+    # against heading 0 (x = (cos a, 0, −sin a)) the x-axis turns by φ, cos φ = cos h cos a / √(cos²h cos²a + sin²h):
+    # 32.08° for h = 30°, not h itself (the turn is measured in the tilted plane)
+    _, R0 = thrust_vectors_to_setpoints(Y[:1], np.eye(3), np.zeros(1))
+    cos_phi = c * np.cos(a) / np.sqrt(c**2 * np.cos(a) ** 2 + s**2)
+    assert R0[0][:, 0] @ R_hand[:, 0] == pytest.approx(cos_phi, abs=1e-12)
+    assert np.degrees(np.arccos(cos_phi)) == pytest.approx(32.08, abs=0.01)
+
+
+def test_heading_through_the_allocator_system():
+    """A prototype with headings (0°, 120°, −45°) hovering level at payload yaw 0.5 rad: N⁺ gives every vehicle
+    Ȳ_i = (0, 0, m_t g / 3) = 20.4048 N vertical (the joints sit symmetrically about the COM), so each desired
+    attitude is the yaw 0.5 rad + h_i: q = (cos((0.5 + h)/2), 0, 0, sin((0.5 + h)/2)) up to sign."""
+    from dataclasses import replace
+
+    from ava_drake.rotations import rotmat_to_quat
+    from ava_drake.systems.allocator import PseudoInverseAllocator
+
+    heads = np.radians([0.0, 120.0, -45.0])
+    asm = replace(ASM, subs=tuple(replace(s, heading=h) for s, h in zip(ASM.subs, heads, strict=True)))
+    alloc = PseudoInverseAllocator(asm)
+    ctx = alloc.CreateDefaultContext()
+    W = asm.m_t * asm.gravity
+    alloc.GetInputPort("wrench_command").FixValue(ctx, [0.0, 0.0, W, 0.0, 0.0, 0.0])
+    alloc.GetInputPort("payload_state").FixValue(
+        ctx, np.r_[0.0, 0.0, 1.0, rotmat_to_quat(_rot([0.0, 0.0, np.degrees(0.5)])), np.zeros(6)]
+    )
+    T = alloc.GetOutputPort("thrust_command").Eval(ctx)
+    np.testing.assert_allclose(T, W / 3, rtol=1e-12)  # 20.4048 N
+    q = alloc.GetOutputPort("attitude_command").Eval(ctx).reshape(3, 4)
+    for qi, h in zip(q, heads, strict=True):
+        want = np.array([np.cos((0.5 + h) / 2), 0.0, 0.0, np.sin((0.5 + h) / 2)])
+        np.testing.assert_allclose(qi * np.sign(qi @ want), want, atol=1e-12)
+
+
+def test_thrust_along_the_heading_direction_uses_the_turned_y_axis():
+    """Degenerate branch: the thrust axis along the turned x-axis x_ref = (cos h, sin h, 0) leaves no projection
+    (norm 0 < 0.1); the turned y-axis y_ref = (−sin h, cos h, 0) is already normal to z, so y = y_ref and
+    x = y × z = (0, 0, −1). Just off it (the projection's norm 0.05, thrust axis leaning towards y_ref and up) the
+    same branch gives x = y × z with y the normalised projection of y_ref, which differs from the normalised
+    projection of x_ref (what the other branch would return) by a stated angle."""
+    from ava_drake.systems.allocator import thrust_vectors_to_setpoints
+
+    h = np.radians(40.0)
+    c, s = np.cos(h), np.sin(h)
+    x_ref, y_ref = np.array([c, s, 0.0]), np.array([-s, c, 0.0])
+    _, R_d = thrust_vectors_to_setpoints(np.array([12.0 * x_ref]), np.eye(3), np.array([h]))
+    np.testing.assert_allclose(R_d[0], np.column_stack([[0.0, 0.0, -1.0], y_ref, x_ref]), atol=1e-12)
+    # near-degenerate: z = √(1 − 0.05²) x_ref + 0.05 (0.6 y_ref + 0.8 e3), so |x_ref − (x_ref·z) z| = 0.05
+    z = np.sqrt(1 - 0.05**2) * x_ref + 0.05 * (0.6 * y_ref + 0.8 * np.array([0.0, 0.0, 1.0]))
+    _, R_d = thrust_vectors_to_setpoints(np.array([7.0 * z]), np.eye(3), np.array([h]))
+    y = y_ref - (y_ref @ z) * z
+    y /= np.linalg.norm(y)
+    np.testing.assert_allclose(R_d[0], np.column_stack([np.cross(y, z), y, z]), atol=1e-12)
+    x_other = x_ref - (x_ref @ z) * z
+    x_other /= np.linalg.norm(x_other)
+    assert np.degrees(np.arccos(R_d[0][:, 0] @ x_other)) > 30.0  # measured 53.1 deg: the y branch was taken
+
+
+def test_zero_thrust_points_along_the_platform_normal():
+    """|Ȳ_i| below 1e-6 N has no direction: command the platform normal at the vehicle's heading, R_WP Rz(h)."""
+    from ava_drake.systems.allocator import thrust_vectors_to_setpoints
+
+    R_WP = _rot([15.0, 5.0, -30.0])
+    Y = np.array([[0.0, 0.0, 0.0], [5e-7, 0.0, 0.0], [2e-6, 0.0, 0.0]])  # the 3rd (2e-6 N) still has a direction
+    T, R_d = thrust_vectors_to_setpoints(Y, R_WP, np.radians([0.0, 90.0, 0.0]))
+    np.testing.assert_allclose(T, [0.0, 5e-7, 2e-6], atol=0)
+    np.testing.assert_allclose(R_d[0], R_WP, atol=1e-12)
+    np.testing.assert_allclose(R_d[1], R_WP @ _rot([0.0, 0.0, 90.0]), atol=1e-12)
+    np.testing.assert_allclose(R_d[2][:, 2], R_WP[:, 0], atol=1e-12)  # along Y: R_WP e1
+
+
+def test_safe_mode_reference_latches_and_descends():
+    """SafeModeReference by its definition: pass-through while rank(N) = 6; on the first update with rank < 6 it
+    latches the time t_e, the measured position p_e and heading ψ_e; then p_d = (x_e, y_e, max(0.3, z_e − 0.3 (t −
+    t_e))), v_d = (0, 0, −0.3) until the floor (then 0), level at ψ_e, no acceleration or rate. Latched for good."""
+    from ava_drake.state import payload_state
+    from ava_drake.systems.faults import SafeModeReference
+
+    safe = SafeModeReference(ASM)
+    ctx = safe.CreateDefaultContext()
+    mission = np.arange(1.0, 20.0)  # any reference: it must pass through unchanged
+    safe.GetInputPort("reference").FixValue(ctx, mission)
+    safe.GetInputPort("sub_available").FixValue(ctx, np.ones(3))
+    p_e, rpy_e = np.array([1.0, -2.0, 3.0]), np.array([0.1, -0.2, 0.7])
+    from ava_drake.rotations import rotmat_to_quat
+
+    safe.GetInputPort("payload_state").FixValue(ctx, payload_state(p_e, rotmat_to_quat(_rot(np.degrees(rpy_e))),
+                                                                    np.ones(3), np.ones(3)))  # fmt: skip
+
+    def update(t: float) -> None:
+        ctx.SetTime(t)
+        ctx.SetDiscreteState(safe.EvalUniquePeriodicDiscreteUpdate(ctx))
+
+    update(1.0)
+    np.testing.assert_array_equal(safe.GetOutputPort("reference").Eval(ctx), mission)
+    assert safe.GetOutputPort("safe_mode").Eval(ctx)[0] == 0.0 and safe.engaged_at is None
+    hex6 = load_assembly(str(ASSEMBLIES / "hex6.yaml"))  # 5 of 6 keep rank 6: no safe mode
+    s6 = SafeModeReference(hex6)
+    c6 = s6.CreateDefaultContext()
+    s6.GetInputPort("reference").FixValue(c6, mission)
+    s6.GetInputPort("sub_available").FixValue(c6, [1.0, 1.0, 0.0, 1.0, 1.0, 1.0])
+    s6.GetInputPort("payload_state").FixValue(
+        c6, payload_state(p_e, np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3))
+    )
+    c6.SetDiscreteState(s6.EvalUniquePeriodicDiscreteUpdate(c6))
+    assert s6.GetOutputPort("safe_mode").Eval(c6)[0] == 0.0
+    np.testing.assert_array_equal(s6.GetOutputPort("reference").Eval(c6), mission)
+
+    safe.GetInputPort("sub_available").FixValue(ctx, [1.0, 1.0, 0.0])  # n = 3 losing one: rank 5
+    update(2.0)
+    assert safe.engaged_at == 2.0 and safe.GetOutputPort("safe_mode").Eval(ctx)[0] == 1.0
+    level = np.array([np.cos(0.35), 0.0, 0.0, np.sin(0.35)])  # Rz(0.7)
+
+    def expect(t: float) -> np.ndarray:
+        ref = np.zeros(19)
+        z = 3.0 - 0.3 * (t - 2.0)
+        ref[0:3] = [1.0, -2.0, max(z, 0.3)]
+        ref[5] = -0.3 if z > 0.3 else 0.0
+        ref[9:13] = level
+        return ref
+
+    for t in (2.0, 3.5, 10.9, 11.5, 30.0):  # the floor 0.3 m is reached at t = 2 + 2.7 / 0.3 = 11 s
+        ctx.SetTime(t)
+        got = safe.GetOutputPort("reference").Eval(ctx)
+        got[9:13] *= np.sign(got[9])
+        np.testing.assert_allclose(got, expect(t), atol=1e-12)
+    ctx.SetTime(3.5)
+    assert safe.GetOutputPort("reference").Eval(ctx)[2] == pytest.approx(2.55, abs=1e-12)  # 3 − 0.3·1.5
+    # latched: the vehicle comes back and the platform moves, nothing changes
+    safe.GetInputPort("sub_available").FixValue(ctx, np.ones(3))
+    safe.GetInputPort("payload_state").FixValue(ctx, payload_state(np.zeros(3), np.array([1.0, 0, 0, 0]),
+                                                                    np.zeros(3), np.zeros(3)))  # fmt: skip
+    update(5.0)
+    assert safe.engaged_at == 2.0
+    got = safe.GetOutputPort("reference").Eval(ctx)
+    got[9:13] *= np.sign(got[9])
+    np.testing.assert_allclose(got, expect(5.0), atol=1e-12)
+    # and all lost engages too (no columns left)
+    s0 = SafeModeReference(ASM)
+    c0 = s0.CreateDefaultContext()
+    s0.GetInputPort("reference").FixValue(c0, mission)
+    s0.GetInputPort("sub_available").FixValue(c0, np.zeros(3))
+    s0.GetInputPort("payload_state").FixValue(
+        c0, payload_state(p_e, np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3))
+    )
+    c0.SetDiscreteState(s0.EvalUniquePeriodicDiscreteUpdate(c0))
+    assert s0.GetOutputPort("safe_mode").Eval(c0)[0] == 1.0
