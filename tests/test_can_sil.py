@@ -88,11 +88,48 @@ def test_setpoint_outage_holds_then_fails_safe_at_the_right_times():
     assert r.log["p0"][:, 2].min() > 0.5
 
 
-def test_telemetry_loss_marks_the_node_lost_and_reported():
-    r = sil("hover", 5.0, "outage=2:3:1 recv-only")
+@pytest.fixture(scope="module")
+def telemetry_loss():
+    """The SIL on hover for 5 s with node 1's frames to the central cut over [2, 3) s, and link_health as the
+    bridge computed it at every update: a spy on ``CanBridge._update`` (it records, changes nothing)."""
+    from hardware_interface.bridge import CanBridge
+
+    rows: list[tuple[float, np.ndarray]] = []
+    original = CanBridge._update
+
+    def spy(self, context, discrete_state) -> None:
+        original(self, context, discrete_state)
+        x = discrete_state.get_mutable_vector(self._xd).get_value()
+        rows.append((context.get_time(), np.array(x[10::11])))  # the 11 values per node end with health
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(CanBridge, "_update", spy)
+        spec, _ = parse_faults(["outage=2:3:1", "recv-only"])
+        r = run_sil(ASM, load_scenario("hover"), "tlc", duration=5.0, faults=spec)
+    return r, np.array([t for t, _ in rows]), np.array([h for _, h in rows])
+
+
+def test_telemetry_loss_marks_the_node_lost_and_reported(telemetry_loss):
+    """Node 1's ATT and RATE frames vanish on the way to the central over [2, 3) s (the injector's clock is the
+    bridge's last update time). Only node 1 is marked lost, once: at its last frame before 2 s (sent at about
+    2 - 1/256 s, seen by the next update) plus telemetry_timeout = 0.1 s, so at 2.1 s give or take 2 periods
+    of frame and thread latency; it is healthy again once frames from t >= 3 s reach an update, by 3 s + 3
+    periods. Nodes 2 and 3 stay healthy throughout. Measured (3 runs): lost at 2.09766 s, back at 3.0 or 3.0039 s;
+    513 frames cut."""
+    r, t, health = telemetry_loss
     assert r.status is ExitStatus.COMPLETE, r.message
     assert r.can["bridge"]["link_losses"] == 1
     assert r.can["faults"]["outage"] > 0.9 * 2 * 1.0 / PERIOD  # its ATT and RATE frames for 1 s
+    # node 1's 2 frames a period and no other node's (3 nodes would be 1536); thread lag adds a few
+    assert r.can["faults"]["outage"] <= 1.1 * 2 * 1.0 / PERIOD
+    started = t >= 0.05  # (before a node's first frame arrives its link reads 0)
+    assert np.all(health[started][:, [1, 2]] == 1.0)  # nodes 2 and 3
+    lost = t[started & (health[:, 0] < 0.5)]
+    assert lost.size > 0
+    t_lost, t_back = lost[0], lost[-1] + PERIOD
+    assert 2.1 - 2 * PERIOD <= t_lost <= 2.1 + 2 * PERIOD, t_lost
+    assert 3.0 <= t_back <= 3.0 + 3 * PERIOD, t_back
+    assert lost.size == pytest.approx((t_back - t_lost) / PERIOD, abs=0.5)  # one unbroken stretch
 
 
 def test_node_restart_is_detected_from_uptime_going_backwards():
@@ -538,7 +575,7 @@ def test_can_sil_cli_bad_input_is_one_line():
         assert r.returncode == 2 and len(lines) == 1 and fragment in lines[0], r.stderr
 
 
-def test_a_stale_link_takes_its_node_out_of_the_allocation_where_the_rest_can_fly():
+def test_a_stale_link_takes_its_node_out_of_the_allocation_where_the_rest_can_fly(telemetry_loss):
     """tetra4 (tolerates one loss) over the bus: node 3's frames vanish both ways from 2 s. The bridge marks its
     link lost 0.1 s later and the failure monitor takes it out of N. It still flies what PX4 flies on setpoint
     loss — level at its hover share, then 85 % of it after COM_OF_LOSS_T = 1 s — so the allocator commands it
@@ -566,6 +603,4 @@ def test_a_stale_link_takes_its_node_out_of_the_allocation_where_the_rest_can_fl
     assert e_p[after].max() < 0.08 and e_R[after].max() < 3.0
     names = [s.get_name() for s in r.ava.diagram.GetSystems()]
     assert "failure_monitor" in names
-    assert "failure_monitor" not in [
-        s.get_name() for s in sil("hover", 5.0, "outage=2:3:1 recv-only").ava.diagram.GetSystems()
-    ]
+    assert "failure_monitor" not in [s.get_name() for s in telemetry_loss[0].ava.diagram.GetSystems()]
