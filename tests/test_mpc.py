@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import cached_run
+import scipy.linalg
+from conftest import ASSEMBLIES, cached_run
 from scipy.integrate import solve_ivp
 from scipy.spatial.transform import Rotation
 
@@ -13,8 +14,9 @@ from ava_drake import eom
 from ava_drake.params import load_assembly
 from ava_drake.rotations import hat, rpy_to_rotmat
 from ava_drake.scenarios import load_scenario
-from ava_drake.simulation import ExitStatus, tracking_errors
-from mpc import MpcController, PayloadModel, load_mpc_config
+from ava_drake.simulation import ExitStatus, summarize, tracking_errors
+from ava_drake.systems.allocator import PseudoInverseAllocator
+from mpc import MpcConfig, MpcController, PayloadModel, load_mpc_config
 from mpc.config import MpcConfigError
 
 ASM = load_assembly("prototype")
@@ -99,17 +101,65 @@ def _cfg() -> dict:
 # --------------------------------------------------------------------- the QP
 
 
-def _drive(ctrl: MpcController, states: np.ndarray, times: np.ndarray) -> None:
-    for t, x in zip(times, states, strict=True):
-        ctrl.compute(float(t), x)
+def _config(**overrides: object) -> MpcConfig:
+    return load_mpc_config({**_cfg(), **overrides})
 
 
-def _recorded_states(n: int = 120):
-    """Payload states at the MPC's rate from a closed-loop TLC run on independent-6d."""
-    r = cached_run("prototype", "independent-6d", 30.0)
-    t, idx = r.log["t"], np.arange(0, len(r.log["t"]), 8)[:n]  # 1/512 s * 8 = 1/64 s
-    x = np.concatenate([r.log["p0"], r.log["q0"], r.log["v0"], r.log["w0"]], axis=1)
-    return x[idx], t[idx]
+def _shifted(rows: np.ndarray, s: int) -> np.ndarray:
+    """Row k of the result is row k + s of ``rows``; past the end the last row is repeated."""
+    n = len(rows)
+    return np.array([rows[min(k + s, n - 1)] for k in range(n)])
+
+
+def _quat_wxyz(R: np.ndarray) -> np.ndarray:
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return np.array([w, x, y, z])
+
+
+def _payload_state(p: np.ndarray, R: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``payload_state`` (13): p, q (w, x, y, z), v, w (``ava_drake.state``)."""
+    return np.concatenate([p, _quat_wxyz(R), v, w])
+
+
+def _model_step(model: PayloadModel, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The MPC's own model as the plant: one dt step of ``payload_state`` under the wrench u."""
+    R = Rotation.from_quat(np.roll(x[3:7], -1)).as_matrix()
+    xn = np.array(model.step(model.pack(x[0:3], x[7:10], R, x[10:13]), u)).ravel()
+    return _payload_state(xn[0:3], xn[6:15].reshape(3, 3), xn[3:6], xn[15:18])
+
+
+def _feedforward_by_hand(asm, traj, t: float) -> np.ndarray:  # noqa: ANN001
+    """Eqs. (1)-(2) solved for the wrench that makes the reference's own motion at time t (s):
+    ``F = m_t R_refᵀ (p̈_ref + g e3)`` (F1, z up) and ``τ = M_t ẇ_ref + w_ref × M_t w_ref``."""
+    ref = traj.eval_many(np.array([t]))[0]
+    R = Rotation.from_quat(np.roll(ref[9:13], -1)).as_matrix()
+    F = asm.m_t * R.T @ (ref[6:9] + np.array([0.0, 0.0, asm.gravity]))
+    w, alpha = ref[13:16], ref[16:19]
+    return np.concatenate([F, asm.M_t @ alpha + np.cross(w, asm.M_t @ w)])
+
+
+def _spy(monkeypatch: pytest.MonkeyPatch, ctrl: MpcController) -> dict[str, np.ndarray]:
+    """Record, while calling through, the linearisation point (the primal half of the warm start:
+    δ = 0 is that plan), OSQP's warm-start vectors and the cost Hessians handed to the QP."""
+    seen: dict[str, np.ndarray] = {}
+    lin, ws, upd = ctrl.model.linearize, ctrl.qp.solver.warm_start, ctrl.qp.update
+
+    def linearize(x0: np.ndarray, U: np.ndarray):  # noqa: ANN202
+        seen["U"] = U.copy()
+        return lin(x0, U)
+
+    def warm_start(x: np.ndarray, y: np.ndarray) -> None:
+        seen["x"], seen["y"] = x.copy(), y.copy()
+        ws(x=x, y=y)
+
+    def update(A, B, H_x, g_x, *rest) -> None:  # noqa: ANN001
+        seen["H_x"] = H_x.copy()
+        upd(A, B, H_x, g_x, *rest)
+
+    monkeypatch.setattr(ctrl.model, "linearize", linearize)
+    monkeypatch.setattr(ctrl.qp.solver, "warm_start", warm_start)
+    monkeypatch.setattr(ctrl.qp, "update", update)
+    return seen
 
 
 def _saturating_problem():
@@ -136,17 +186,90 @@ def test_warm_start_takes_fewer_iterations_than_cold():
     np.testing.assert_allclose(warm._plan[0], cold._plan[0], atol=0.05 * np.abs(cold._plan[0]).max())
 
 
-def test_solver_failure_falls_back_to_the_shifted_plan_and_is_counted():
-    traj = load_scenario("independent-6d").trajectory
-    states, times = _recorded_states(20)
-    ctrl = MpcController(ASM, traj, load_mpc_config({**_cfg(), "osqp_max_iter": 1}))
-    ctrl.compute(float(times[0]), states[0])
-    plan = ctrl._plan.copy()
-    u = ctrl.compute(float(times[1]), states[1])  # 1/64 s later: less than one 1/32 s stage, no shift
-    assert ctrl.statuses[-1] != "solved"
-    assert ctrl.fallbacks == 2
-    np.testing.assert_array_equal(u, plan[0])
-    assert ctrl.stats()["fallbacks"] == 2
+def test_the_shift_moves_plan_and_duals_one_stage_per_elapsed_prediction_step(monkeypatch):
+    """Period = dt, so every update starts one stage (1/32 s) after the last plan: the warm start
+    must be that plan shifted by one stage (row k = old row k + 1, the last row repeated) and the
+    duals likewise, per block (dynamics rows: N stages x 12; thrust rows: Nc stages x n(facets + 1)).
+    A skipped update shifts by two; less than a stage (the default period 1/64) by none."""
+    weak, sc = _saturating_problem()
+    ctrl = MpcController(weak, sc.trajectory, _config(period="1/32", osqp_max_iter=4000))
+    N, Nc, dt = ctrl.N, ctrl.qp.Nc, ctrl.cfg.dt
+    nd = 12 * N
+    x = sc.initial_payload_state()
+    for k in range(3):
+        ctrl.compute(k * dt, x)
+    seen = _spy(monkeypatch, ctrl)
+    plan, y, t_plan = ctrl._plan.copy(), ctrl.qp._y.copy(), 2 * dt
+    # the plan varies along the horizon (so a shift shows) and thrust limits are active (their duals move too)
+    assert np.abs(np.diff(plan, axis=0)).max() > 10.0  # N between stages; measured 20.6 N
+    assert np.count_nonzero(np.abs(y[nd:]) > 1e-6) >= 13  # measured 27 active thrust rows
+    for elapsed in (1, 2, 1):
+        t = t_plan + elapsed * dt
+        ctrl.compute(t, x)
+        assert ctrl.statuses[-1] == "solved"
+        np.testing.assert_array_equal(seen["U"], _shifted(plan, elapsed))
+        np.testing.assert_array_equal(seen["x"], np.zeros(ctrl.qp.nz))
+        np.testing.assert_array_equal(seen["y"][:nd], _shifted(y[:nd].reshape(N, 12), elapsed).ravel())
+        np.testing.assert_array_equal(seen["y"][nd:], _shifted(y[nd:].reshape(Nc, -1), elapsed).ravel())
+        plan, y, t_plan = ctrl._plan.copy(), ctrl.qp._y.copy(), t
+    ctrl.compute(t_plan + 0.5 * dt, x)  # half a stage later: the plan still starts now
+    np.testing.assert_array_equal(seen["U"], plan)
+    np.testing.assert_array_equal(seen["y"], y)
+
+
+def test_the_shift_saves_iterations_when_the_state_follows_the_plan():
+    """Period = dt and the MPC's own model as the plant (so the plan made at t is what happens): the
+    shifted plan and duals are nearly the next solution. Without the shift (the plan taken as made
+    now, s = 0) each solve starts one stage off and OSQP pays for it."""
+    sc = load_scenario({"base": "hover", "reference": {"position": {"center": [3.0, -2.0, 3.0]}}})
+    cfg = _config(period="1/32", osqp_max_iter=4000)
+
+    def iterations(shift: bool) -> np.ndarray:
+        ctrl = MpcController(ASM, sc.trajectory, cfg)
+        x = sc.initial_payload_state()
+        for k in range(40):
+            if not shift and ctrl._plan is not None:
+                ctrl._plan_t = k * cfg.dt  # the plan taken as made now: s = 0
+            x = _model_step(ctrl.model, x, ctrl.compute(k * cfg.dt, x))
+        assert set(ctrl.statuses) == {"solved"}
+        return np.array(ctrl.iterations[1:])
+
+    it_shift, it_none = iterations(True), iterations(False)
+    assert it_shift.mean() < 0.5 * it_none.mean(), (it_shift.mean(), it_none.mean())  # measured 30.3 vs 120.5
+
+
+def test_solver_failure_applies_the_shifted_plan_exactly_and_is_counted():
+    """osqp_max_iter = 1: every solve fails. The first step is cold, so its plan is the reference's
+    feedforward, stage k at t0 + (k + 1/2) dt; each fallback applies the previous plan shifted by the
+    elapsed stages, so step j applies the feedforward at t0 + (min(j, N-1) + 1/2) dt (the horizon's
+    last stage held once it runs out), derived here from the trajectory by hand."""
+    sc = load_scenario("independent-6d")
+    ctrl = MpcController(ASM, sc.trajectory, _config(period="1/32", osqp_max_iter=1))
+    N, dt, t0 = ctrl.N, ctrl.cfg.dt, 2.0
+    x = sc.initial_payload_state()
+    applied, expected = [], []
+    for j in range(N + 2):
+        applied.append(ctrl.compute(t0 + j * dt, x))
+        expected.append(_feedforward_by_hand(ASM, sc.trajectory, t0 + (min(j, N - 1) + 0.5) * dt))
+        assert ctrl.statuses[-1] != "solved"
+        assert ctrl.fallbacks == j + 1
+    applied, expected = np.array(applied), np.array(expected)
+    # every stage differs from the next (F_x by >= 0.19 N, measured): a missing shift shows
+    assert np.abs(np.diff(expected[:N], axis=0)).min(axis=0).max() > 0.1
+    np.testing.assert_allclose(applied, expected, rtol=1e-12, atol=1e-10)
+    # once OSQP may finish, the step is solved, not counted, and moves off the held plan
+    ctrl.qp.solver.update_settings(max_iter=4000)
+    u = ctrl.compute(t0 + (N + 2) * dt, x)
+    assert ctrl.statuses[-1] == "solved"
+    assert ctrl.fallbacks == N + 2 == ctrl.stats()["fallbacks"]
+    assert np.abs(u - expected[-1]).max() > 6.0  # N; measured 12.4 N (the state is 0.5 m off the reference)
+
+
+def _thrust_vectors(asm, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    """The allocator's Y_i = N⁺_i u (eq. 26) of wrenches U [K,6]: |Y| [K,n] (N) and tilt [K,n] (deg)."""
+    Y = (U @ asm.N_pinv.T).reshape(len(U), asm.n, 3)
+    T = np.linalg.norm(Y, axis=2)
+    return T, np.degrees(np.arccos(np.clip(Y[..., 2] / np.maximum(T, 1e-12), -1.0, 1.0)))
 
 
 def test_thrust_and_cone_limits_hold_on_the_allocators_thrust_vectors():
@@ -158,9 +281,7 @@ def test_thrust_and_cone_limits_hold_on_the_allocators_thrust_vectors():
     saturated = 0
     for k in range(60):
         u = ctrl.compute(k / 64, x)  # whether solved or a fallback, u is what the allocator receives
-        Y = (weak.N_pinv @ u).reshape(weak.n, 3)
-        T = np.linalg.norm(Y, axis=1)
-        tilt = np.degrees(np.arccos(Y[:, 2] / T))
+        T, tilt = _thrust_vectors(weak, u[None])
         tol = 1e-3  # OSQP's eps = 1e-4 on the constraint residual, in N
         assert np.all(T <= 24.0 + tol), (k, T)  # inside the inscribed polytope, hence inside the ball
         assert np.all(T >= weak.thrust_min[0] - tol)
@@ -172,6 +293,168 @@ def test_thrust_and_cone_limits_hold_on_the_allocators_thrust_vectors():
     # and the continued iterations converge within a few steps
     assert set(ctrl.statuses[-20:]) == {"solved"}
     assert ctrl.fallbacks == sum(s != "solved" for s in ctrl.statuses)
+
+
+@pytest.mark.parametrize(
+    ("case", "thrust_max", "target", "at_limit_min"),
+    [
+        # 10.9 m below: the position loop asks ~ w^2 e = 2.25 * 10.9 = 24 m/s^2 down, more than gravity, so
+        # every quadrotor idles at T_min; the remaining horizontal error tilts them to the cone edge
+        ("T_min", 40.0, [0.0, 0.0, -10.0], 12),  # measured: 22 of 24 constrained entries at T_min
+        # 12 m up with T_max = 24 N (hover 20.4 N): full thrust, straight up (the polytope's pole is T_max e3)
+        ("T_max", 24.0, [0.0, 0.0, 13.0], 5),  # measured: 10 of 24 at T_max
+    ],
+)
+def test_thrust_limits_bind_when_the_reference_asks_past_them(case, thrust_max, target, at_limit_min):
+    """The first ``constraint_stages`` stages of the converged plan (state held at the start) sit at the
+    limit the reference pushes against, to OSQP's tolerance, and never past it."""
+    asm = load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_max": thrust_max}})
+    sc = load_scenario({"base": "hover", "reference": {"position": {"center": target}}})
+    ctrl = MpcController(asm, sc.trajectory, _config(osqp_max_iter=4000))
+    x = sc.initial_payload_state()
+    for k in range(10):
+        ctrl.compute(k / 64, x)
+    assert set(ctrl.statuses[-3:]) == {"solved"}
+    T, tilt = _thrust_vectors(asm, ctrl._plan[: ctrl.qp.Nc])
+    tol = 2e-3  # N: OSQP's eps = 1e-4 (absolute and relative) on rows of size ~ T_max
+    T_min, T_max = asm.thrust_min[0], asm.thrust_max[0]
+    assert T.min() >= T_min - tol and T.max() <= T_max + tol, (T.min(), T.max())
+    # a constraint residual of tol N turns a T N thrust vector by up to tol / T rad: 0.1° at T_min = 1 N
+    assert np.all(tilt <= 55.0 + np.degrees(tol / T) + 1e-3), tilt.max()
+    bound = T_min if case == "T_min" else T_max
+    assert np.count_nonzero(np.abs(T - bound) < tol) >= at_limit_min, T
+    if case == "T_min":
+        assert np.count_nonzero(tilt > 55.0 - 1e-2) >= 10, tilt  # measured 19 of 24 at the cone edge
+    else:
+        assert T.min() > 0.9 * T_max  # all near full thrust; measured min 23.36 N
+
+
+def test_cone_limit_binds_on_a_strong_assembly_pushed_sideways():
+    """T_max = 100 N and a target 20 m to the side: the thrust tilts as far as the inscribed polytope lets it.
+    Its side facets are chords between cone-edge points 60° apart in azimuth, so the reachable tilt is at
+    least atan(tan 55° cos 30°) = 51.05° in every direction and 55° at the corners."""
+    asm = load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_max": 100.0}})
+    sc = load_scenario({"base": "hover", "reference": {"position": {"center": [0.0, 20.0, 3.0]}}})
+    ctrl = MpcController(asm, sc.trajectory, _config(osqp_max_iter=4000))
+    x = sc.initial_payload_state()
+    for k in range(10):
+        ctrl.compute(k / 64, x)
+    T, tilt = _thrust_vectors(asm, ctrl._plan[: ctrl.qp.Nc])
+    assert tilt.max() <= 55.0 + 1e-3
+    assert tilt.max() > np.degrees(np.arctan(np.tan(np.radians(55.0)) * np.cos(np.radians(30.0))))  # measured 54.05
+    assert T.max() < 100.0 and T.min() > 1.0  # the cone binds, not the thrust: measured 50-93 N
+
+
+# --------------------------------------------------------------------- terminal cost
+
+
+def _hover_linearisation_by_hand(asm, dt: float) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    """The model's step (midpoint rates, R⁺ = R cay(dt w_mid), midpoint translation), linearised by hand in
+    hover (R = I, w = 0, F = m_t g e3, τ = 0) in the error state (δp, δv, δθ, δw), δu = (δF, δτ).
+
+    With h = dt, M⁻¹ = M_t⁻¹ and G = -g ê3 (δa = (I + δθ^) g e3 - g e3 = -g e3 × δθ; cay(x) = I + x^ + O(x²);
+    the gyroscopic term is quadratic in w):
+      δw_mid = δw + h/2 M⁻¹δτ,  δθ_mid = δθ + h/2 δw_mid,  δa_mid = G δθ_mid + δF/m_t,
+      δw⁺ = δw + h M⁻¹δτ,  δθ⁺ = δθ + h δw_mid,  δv⁺ = δv + h δa_mid,  δp⁺ = δp + h δv + h²/2 δa_mid.
+    """
+    h, m, Mi, I3 = dt, asm.m_t, asm.M_t_inv, np.eye(3)
+    G = -asm.gravity * hat(np.array([0.0, 0.0, 1.0]))
+    Z = np.zeros((3, 3))
+    A = np.block(
+        [
+            [I3, h * I3, h**2 / 2 * G, h**3 / 4 * G],
+            [Z, I3, h * G, h**2 / 2 * G],
+            [Z, Z, I3, h * I3],
+            [Z, Z, Z, I3],
+        ]
+    )
+    B = np.block(
+        [
+            [h**2 / (2 * m) * I3, h**4 / 8 * G @ Mi],
+            [h / m * I3, h**3 / 4 * G @ Mi],
+            [Z, h**2 / 2 * Mi],
+            [Z, h * Mi],
+        ]
+    )
+    return A, B
+
+
+def test_terminal_cost_is_the_riccati_solution_of_the_hover_model(monkeypatch):
+    """The last stage's state weight is the DARE solution of the hover model (derived by hand above) with
+    the stage weights of mpc.yaml, Q = diag(q_pos, q_vel, q_att, q_rate) dt and R = blockdiag(r/m_t² I,
+    r M_t⁻²) dt (acceleration units); the other stages carry Q. At the reference (hover, level) the
+    attitude Jacobian is I, so the Hessian blocks handed to the QP are these matrices themselves."""
+    cfg = load_mpc_config()
+    sc = load_scenario("hover")
+    ctrl = MpcController(ASM, sc.trajectory, cfg)
+    dt, N = cfg.dt, cfg.horizon
+    A, B = _hover_linearisation_by_hand(ASM, dt)
+    x_h = PayloadModel.pack(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3))
+    u_h = np.array([0.0, 0.0, ASM.m_t * ASM.gravity, 0.0, 0.0, 0.0])
+    _, A_m, B_m = ctrl.model.linearize(x_h, np.tile(u_h, (N, 1)))
+    np.testing.assert_allclose(A_m[0], A, atol=1e-12)
+    np.testing.assert_allclose(B_m[0], B, atol=1e-12)
+    Q = np.diag(np.repeat([cfg.q_pos, cfg.q_vel, cfg.q_att, cfg.q_rate], 3)) * dt
+    R = scipy.linalg.block_diag(np.eye(3) * cfg.r_acc / ASM.m_t**2, cfg.r_acc * ASM.M_t_inv @ ASM.M_t_inv) * dt
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    assert np.abs(P - Q).max() > 10 * np.abs(Q).max()  # a terminal weight, not one more stage
+    seen = _spy(monkeypatch, ctrl)
+    ref = sc.trajectory.eval_many(np.array([0.0]))[0]
+    ctrl.compute(0.0, np.concatenate([ref[0:3], ref[9:13], ref[3:6], ref[13:16]]))
+    np.testing.assert_allclose(seen["H_x"][-1], P, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(seen["H_x"][:-1], np.broadcast_to(Q, (N - 1, 12, 12)), rtol=1e-12, atol=1e-15)
+
+
+# --------------------------------------------------------------------- a lost sub-aircraft
+
+
+def _lost_one(asm, u: np.ndarray, lost: int) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    """The reallocation of wrench u without sub-aircraft ``lost``: the allocator's (T, Y), and Y by hand.
+
+    The reduced N (6 x 3(n-1)) has full row rank, so its pseudo-inverse is Nᵀ (N Nᵀ)⁻¹ (the minimum-norm
+    solution of N Y = u); the lost one's Y is 0."""
+    avail = np.ones(asm.n)
+    avail[lost] = 0.0
+    T, _, Y = PseudoInverseAllocator(asm).allocate(u, np.eye(3), avail)
+    keep = np.repeat(avail > 0.5, 3)
+    Nr = asm.N[:, keep]
+    assert np.linalg.matrix_rank(Nr) == 6
+    Y_hand = np.zeros(3 * asm.n)
+    Y_hand[keep] = Nr.T @ np.linalg.solve(Nr @ Nr.T, u)
+    return T, Y.reshape(-1), Y_hand
+
+
+def test_a_lost_sub_aircraft_gets_no_thrust_and_the_others_carry_the_mpc_wrench():
+    """tetra4 (tolerates any one loss): the MPC's wrench, reallocated without each sub-aircraft in turn."""
+    t4 = load_assembly(str(ASSEMBLIES / "tetra4.yaml"))
+    sc = load_scenario("hover")
+    ctrl = MpcController(t4, sc.trajectory)
+    x = sc.initial_payload_state()
+    for k in range(10):
+        u = ctrl.compute(k / 64, x)
+    for lost in range(t4.n):
+        T, Y, Y_hand = _lost_one(t4, u, lost)
+        assert T[lost] == 0.0 and np.all(Y[3 * lost : 3 * lost + 3] == 0.0)
+        np.testing.assert_allclose(Y, Y_hand, atol=1e-9)
+        np.testing.assert_allclose(t4.N @ Y, u, atol=1e-9)  # the others carry the whole wrench
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the MPC has no sub_available input: its thrust and cone rows use the full N⁺, so after a loss "
+    "the reallocated thrusts can leave the limits (measured: 54.0 N > 40 N, 62.6° > 55° on tetra4)",
+)
+def test_after_a_loss_the_mpc_wrench_stays_within_what_the_others_can_push():
+    t4 = load_assembly(str(ASSEMBLIES / "tetra4.yaml"))
+    sc = load_scenario({"base": "hover", "reference": {"position": {"center": [3.0, -2.0, 3.0]}}})
+    ctrl = MpcController(t4, sc.trajectory, _config(osqp_max_iter=4000))
+    x = sc.initial_payload_state()
+    for k in range(10):
+        u = ctrl.compute(k / 64, x)
+    T, Y, _ = _lost_one(t4, u, 3)
+    tilt = np.degrees(np.arccos(np.clip(Y.reshape(-1, 3)[:, 2] / np.maximum(T, 1e-12), -1, 1)))
+    assert np.all(T <= t4.thrust_max + 1e-3)
+    assert np.all(np.delete(tilt, 3) <= 55.0 + 1e-3)
 
 
 # --------------------------------------------------------------------- closed loop: the comparison
@@ -190,6 +473,16 @@ def test_mpc_is_competent_on_the_nominal_model(scenario, duration):
     assert mpc.ava.controller.fallbacks == 0
     assert mpc.summary["cone_violation_samples"] == 0
     assert mpc.summary["thrust_saturation_samples"] == 0
+    # the 0 is real: every logged thrust command is inside [T_min, T_max] (counted here from the log)
+    T_cmd = mpc.log["thrust_command"]
+    assert ASM.thrust_min.max() <= T_cmd.min() and T_cmd.max() <= ASM.thrust_max.min(), (T_cmd.min(), T_cmd.max())
+    # and the counter counts: with the limits moved to the run's own quartiles, about half the samples are out,
+    # and the count must equal the one made here, sample by sample and sub-aircraft by sub-aircraft
+    lo, hi = np.percentile(T_cmd, [25.0, 75.0])
+    tight = load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_min": lo, "thrust_max": hi}})
+    out = sum(1 for row in T_cmd for T in row if T < lo or T > hi)
+    assert out > 0.4 * T_cmd.size
+    assert summarize(mpc.log, tight)["thrust_saturation_samples"] == out
 
 
 def test_mpc_recovers_from_179_degrees():
