@@ -460,6 +460,7 @@ def test_after_a_loss_the_mpc_wrench_stays_within_what_the_others_can_push():
 # --------------------------------------------------------------------- closed loop: the comparison
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("scenario", "duration"), [("hover", 15.0), ("independent-6d", 30.0)])
 def test_mpc_is_competent_on_the_nominal_model(scenario, duration):
     """Same plant, initial errors and reference: the MPC's errors within 1.25x of the TLC's (or better)."""
@@ -485,6 +486,7 @@ def test_mpc_is_competent_on_the_nominal_model(scenario, duration):
     assert summarize(mpc.log, tight)["thrust_saturation_samples"] == out
 
 
+@pytest.mark.slow
 def test_mpc_recovers_from_179_degrees():
     r = cached_run("prototype", "large-attitude-error", 20.0, "mpc")
     assert r.status is ExitStatus.COMPLETE, r.message
@@ -493,6 +495,7 @@ def test_mpc_recovers_from_179_degrees():
     assert e_R[late].max() < 1.0 and e_p[late].max() < 0.05
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("controller", "pos_bound", "att_bound"), [("tlc", 0.3, 6.0), ("mpc", 1.0, 6.0)])
 def test_both_controllers_stay_bounded_under_the_uncertainty_set(controller, pos_bound, att_bound):
     """hover-uncertain: unknown mass (+12 %), inertia (-30 %), COM error, wind, noise, PX4 lag.
@@ -510,6 +513,7 @@ def test_both_controllers_stay_bounded_under_the_uncertainty_set(controller, pos
     assert np.ptp(e_p[r.log["t"] >= 20.0]) < 0.1
 
 
+@pytest.mark.slow
 def test_mpc_offset_under_uncertainty_matches_its_cause():
     """The MPC's steady height error is the unknown weight over its position stiffness m_bel ω²."""
     r = cached_run("prototype", "hover-uncertain", 30.0, "mpc")
