@@ -19,6 +19,7 @@ from .errors import AvaError, AvaInputError
 
 EXIT_OK = 0
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C
 
 
 class _Parser(argparse.ArgumentParser):
@@ -399,6 +400,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``ava`` command. Ctrl-C at any point, also while the imports run, ends with ``ava: interrupted``
+    on stderr and exit code 130, no traceback (pydrake itself logs a message when interrupted in its import)."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        pass
+    except ImportError as e:  # pydrake turns a Ctrl-C during its own import into an ImportError
+        if not isinstance(e.__cause__, KeyboardInterrupt):
+            raise
+    print("ava: interrupted", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
@@ -427,9 +442,6 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:
         print(f"ava: error: cannot write '{e.filename}': {e.strerror}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("ava: interrupted", file=sys.stderr)
-        return 130
     return EXIT_USAGE
 
 

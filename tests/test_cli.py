@@ -6,14 +6,20 @@ naming the field and the value, never a traceback. One short run checks the log 
 
 from __future__ import annotations
 
+import base64
 import json
 import os
+import re
+import signal
 import subprocess
 import sys
+import time
+import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from ava_drake.scenarios import builtin_scenarios
 
@@ -147,3 +153,235 @@ def test_short_hover_run_writes_log_and_plot(tmp_path):
     assert np.all(thrust >= tmin[None, :])
     assert np.all(thrust <= tmax[None, :])
     np.testing.assert_array_equal(thrust, np.clip(tcmd, tmin[None, :], tmax[None, :]))
+
+
+# --------------------------------------------------------------------------- controller, allocator, HTML, Meshcat
+
+
+def _summary(stdout: str) -> dict[str, list[float]]:
+    """The summary table ``ava sim`` prints: {row label: its numbers}."""
+    out = {}
+    for line in stdout.splitlines():
+        m = re.match(r"^\s+(\S.*?)\s{2,}([-\d., /]+)$", line)
+        if m:
+            out[m.group(1)] = [float(v) for v in re.findall(r"-?\d+(?:\.\d+)?", m.group(2))]
+    return out
+
+
+CONE6 = "base: prototype\nname: prototype-cone6\nsub_aircraft_defaults:\n  cone_half_angle_deg: 6.0\n"
+
+
+@pytest.fixture(scope="module")
+def sim_runs(tmp_path_factory) -> dict[str, tuple[subprocess.CompletedProcess, Path]]:
+    """Three 1 s hover runs: the TLC with N+ on a prototype whose joint cones are only 6 deg (with an HTML
+    recording), the same with ``--allocator bounded``, and the MPC on the prototype; each with its log.
+
+    The 6 deg cone binds: from the hover's initial error (0.245 m, 10.7 deg) N+ tilts the quadrotors up to
+    7.8 deg. Neither N+ nor the simulated plant (no joint stops in hover) reads the cone, so the first run is
+    the prototype's TLC hover exactly (same summary, checked by hand once)."""
+    d = tmp_path_factory.mktemp("sim_runs")
+    cone6 = _write(d, "cone6.yaml", CONE6)
+    args = {
+        "pinv": ["--assembly", str(cone6), "--html", str(d / "pinv.html")],
+        "bounded": ["--assembly", str(cone6), "--allocator", "bounded"],
+        "mpc": ["--controller", "mpc"],
+    }
+    out = {}
+    for name, extra in args.items():
+        log = d / f"{name}.npz"
+        proc = _run(["sim", "--duration", "1", "--log", str(log), "--quiet", *extra], d)
+        assert "Traceback" not in proc.stderr, proc.stderr
+        assert proc.returncode == 0, (proc.stdout, proc.stderr)
+        out[name] = (proc, log)
+    return out
+
+
+def _errors(log: dict) -> tuple[np.ndarray, np.ndarray]:
+    """|p0 - p0_ref| (m) and the angle of R0_ref^T R0 (deg) from the log, by hand: 2 acos(|q_w|) of the
+    relative rotation is acos((tr - 1) / 2)."""
+    e_p = np.linalg.norm(log["p0"] - log["p0_ref"], axis=1)
+    tr = np.einsum("kji,kji->k", log["R0_ref"], log["R0"])  # trace(R_ref^T R)
+    return e_p, np.degrees(np.arccos(np.clip((tr - 1) / 2, -1, 1)))
+
+
+def test_sim_controller_mpc_flies_the_mpc(sim_runs):
+    """The MPC run: its log says mpc, its wrench commands are not the TLC's (the same plant, state and
+    reference at t = 0), and it brings the 0.245 m / 10.7 deg initial error down within 1 s."""
+    proc, log_path = sim_runs["mpc"]
+    assert "prototype / hover / mpc: completed 1.00 s" in proc.stdout
+    log = dict(np.load(log_path))
+    assert json.loads(str(log["meta"]))["controller"] == "mpc"
+    s = _summary(proc.stdout)
+    e_p, e_R = _errors(log)
+    # the printed figures are the log's
+    assert s["final error (m, deg)"][0] == pytest.approx(e_p[-1], abs=6e-5)
+    assert s["final error (m, deg)"][1] == pytest.approx(e_R[-1], abs=6e-4)
+    assert s["position error, RMS / max (m)"][0] == pytest.approx(np.sqrt(np.mean(e_p**2)), abs=6e-5)
+    assert e_p[0] == pytest.approx(0.2449, abs=1e-4)  # hover.yaml: (0.2, -0.1, -0.1) m off
+    assert e_p[-1] < 0.2  # measured 0.1375 m
+    assert e_R[-1] < 4.4  # measured 2.19 deg (from 10.7)
+    assert s["attitude error, RMS / max (deg)"][0] < 12.0  # measured 6.04 deg
+    # not the TLC: the TLC (the N+ run, same plant) commands a different wrench from the first step
+    tlc = dict(np.load(sim_runs["pinv"][1]))
+    np.testing.assert_array_equal(tlc["p0"][0], log["p0"][0])
+    dF = np.abs(tlc["wrench_command"][:, :3] - log["wrench_command"][:, :3]).max()
+    assert dF > 1.0, dF  # measured 1.86 N (1.76 N at the first steps)
+
+
+def test_sim_allocator_bounded_keeps_the_quadrotors_in_their_cones(sim_runs):
+    """With 6 deg cones N+ tilts past them (217 samples x sub-aircraft over 6 deg, up to 7.8 deg); the bounded
+    allocator (cones narrowed by its 2 deg margin, to 4 deg) keeps every tilt under 6 deg (measured max 3.8),
+    and pays for it in the horizontal correction (final error 0.234 m against N+'s 0.069 m)."""
+    (pinv, pinv_log), (bnd, bnd_log) = sim_runs["pinv"], sim_runs["bounded"]
+    assert "prototype-cone6 / hover / tlc: completed 1.00 s" in bnd.stdout
+    sp, sb = _summary(pinv.stdout), _summary(bnd.stdout)
+    lp, lb = dict(np.load(pinv_log)), dict(np.load(bnd_log))
+    cone = np.radians(6.0)
+    # N+: the count printed is the count in its log, and it is large
+    assert sp["joint-cone violations (samples)"][0] == np.sum(lp["tilt"] > cone) > 100  # measured 217
+    assert 6.5 < sp["max tilt from platform normal (deg)"][0] < 9.0  # measured 7.8 deg
+    # bounded: none, and the tilt is used up to near the narrowed cone
+    assert sb["joint-cone violations (samples)"][0] == 0
+    assert np.degrees(lb["tilt"].max()) < 6.0
+    assert 2.0 < sb["max tilt from platform normal (deg)"][0] < 5.0  # measured 3.8 deg
+    assert np.all((lb["thrust_command"] >= 1.0) & (lb["thrust_command"] <= 40.0))
+    assert sb["final error (m, deg)"][0] > 2 * sp["final error (m, deg)"][0]  # measured 0.234 vs 0.069 m
+
+
+def test_sim_html_is_a_meshcat_recording_of_the_run(sim_runs):
+    """The HTML file embeds the scene (platform, ghost, each quadrotor's parts) and an animation at 32 frames/s
+    whose platform track is the logged payload pose: frame k is t = k/32 s, log sample 16 k (at 512 Hz)."""
+    import msgpack
+
+    proc, log_path = sim_runs["pinv"]
+    html_path = log_path.with_suffix(".html")
+    assert f"html: {html_path}" in proc.stdout
+    html = html_path.read_text()
+    payloads = re.findall(r'data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"', html)
+    cmds = [msgpack.unpackb(base64.b64decode(p), strict_map_key=False) for p in payloads]
+    objects = {c["path"] for c in cmds if c.get("type") == "set_object"}
+    for sub in ("sub1", "sub2", "sub3"):
+        assert {f"/ava/{sub}/body", f"/ava/{sub}/thrust/shaft"} | {f"/ava/{sub}/rotor{k}" for k in range(4)} <= objects
+    for part in ("platform", "ghost"):
+        assert {f"/ava/{part}/hub"} | {f"/ava/{part}/joint{i}" for i in range(3)} <= objects
+    anim = [c for c in cmds if c.get("type") == "set_animation"]
+    assert len(anim) == 1
+    tracks = {(a["path"], tr["name"]): {k["time"]: k["value"] for k in tr["keys"]} for a in anim[0]["animations"]
+              for tr in a["clip"]["tracks"]}  # fmt: skip
+    pos = tracks[("/ava/platform", ".position")]
+    assert sorted(pos) == list(range(33))  # 1 s at 32 frames/s, both ends
+    log = dict(np.load(log_path))
+    for k in range(32):  # the log's last sample is at 1 - 1/512 s
+        np.testing.assert_allclose(pos[k], log["p0"][16 * k], rtol=0, atol=1e-9)  # h_c = 0: the COM
+    np.testing.assert_allclose(pos[0], [0.2, -0.1, 0.9], atol=1e-12)  # hover.yaml's initial position
+    # three.js quaternions are (x, y, z, w); the initial attitude is hover.yaml's rpy (3, -2, 10) deg
+    q0 = Rotation.from_euler("xyz", [3.0, -2.0, 10.0], degrees=True).as_quat()
+    np.testing.assert_allclose(tracks[("/ava/platform", ".quaternion")][0], q0, atol=1e-9)
+    np.testing.assert_allclose(tracks[("/ava/ghost", ".position")][20], [0.0, 0.0, 1.0], atol=1e-12)  # reference
+
+
+def _read_meshcat_url(proc: subprocess.Popen, timeout: float = 60.0) -> str:
+    """The URL ``ava sim --meshcat`` prints first on stdout."""
+    line = proc.stdout.readline()
+    m = re.fullmatch(r"Meshcat: (http://(localhost|127\.0\.0\.1):\d+)/?\n", line)
+    assert m, line
+    return m.group(1)
+
+
+def _popen(args: list[str], cwd: Path) -> subprocess.Popen:
+    env = dict(os.environ, MPLBACKEND="Agg")
+    return subprocess.Popen(
+        [sys.executable, "-m", "ava_drake.cli", *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
+
+
+def test_sim_meshcat_serves_on_loopback_and_runs_at_real_time(tmp_path):
+    """``--meshcat`` prints a loopback URL that serves the viewer while the run goes on, and paces the run at
+    real time: 1.5 s simulated take at least about 1.5 s of wall time (Drake sleeps when ahead)."""
+    proc = _popen(["sim", "--meshcat", "--duration", "1.5", "--quiet"], tmp_path)
+    try:
+        url = _read_meshcat_url(proc)
+        with urllib.request.urlopen(url, timeout=10) as r:
+            assert r.status == 200
+            assert "meshcat" in r.read().decode(errors="replace").lower()
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert "Traceback" not in err, err
+    assert proc.returncode == 0, (out, err)
+    assert "prototype / hover / tlc: completed 1.50 s" in out
+    sim_s, wall_s = _summary(out)["simulated / wall time (s)"]
+    assert sim_s == 1.5
+    assert wall_s >= 0.95 * sim_s  # measured 1.50 s
+    assert _summary(out)["real-time factor"][0] <= 1.05  # measured 1.00
+
+
+# --------------------------------------------------------------------------- exit codes
+
+
+def test_bare_ava_prints_the_usage_and_exits_2(tmp_path):
+    proc = _run([], tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr == ""
+    assert proc.stdout.startswith("usage: ava [-h] COMMAND ...")
+    commands = re.findall(r"^    (\w+)\s", proc.stdout, flags=re.M)
+    assert commands == ["sim", "compare", "campaign", "bench", "faults", "can"]
+
+
+def test_unwritable_log_is_one_line_naming_the_path_exit_2(tmp_path):
+    """A log path that is a directory, and one under a regular file: exit 2, one line naming the path."""
+    (tmp_path / "taken.npz").mkdir()
+    proc = _run(["sim", "--duration", "0.05", "--log", str(tmp_path / "taken.npz"), "--quiet"], tmp_path)
+    _assert_one_line_error(proc, f"cannot write '{tmp_path / 'taken.npz'}'", "Is a directory")
+    _write(tmp_path, "file", "")
+    proc = _run(["sim", "--duration", "0.05", "--log", str(tmp_path / "file" / "sub" / "x.npz"), "--quiet"], tmp_path)
+    _assert_one_line_error(proc, f"cannot write '{tmp_path / 'file' / 'sub'}'", "Not a directory")
+
+
+def test_ctrl_c_during_a_run_is_one_line_exit_130(tmp_path):
+    """SIGINT to a running ``ava sim`` (30 s at real time, interrupted after about 1 s): exit 130 within a few
+    seconds, ``ava: interrupted`` on stderr (besides Drake's Meshcat log line), no traceback, no summary."""
+    proc = _popen(["sim", "--meshcat", "--duration", "30", "--quiet"], tmp_path)
+    try:
+        _read_meshcat_url(proc)
+        time.sleep(1.0)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+        elapsed = time.monotonic() - t0
+    finally:
+        proc.kill()
+    assert "Traceback" not in err, err
+    assert proc.returncode == 130, (out, err)
+    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("INFO:drake:")]
+    assert lines == ["ava: interrupted"], err
+    assert "completed" not in out and "position error" not in out
+    assert elapsed < 5.0  # measured 0.27 s (a loaded machine may take longer)
+
+
+@pytest.mark.parametrize("when", ["parsing", "pydrake import"])
+def test_ctrl_c_before_the_run_starts_is_one_line_exit_130(monkeypatch, capsys, when):
+    """A Ctrl-C while the parser imports its modules: a KeyboardInterrupt, or (inside pydrake's import) an
+    ImportError caused by one. Both end as one line and 130; any other ImportError still propagates."""
+    from ava_drake import cli
+
+    def interrupted() -> None:
+        if when == "parsing":
+            raise KeyboardInterrupt
+        raise ImportError("initialization failed") from KeyboardInterrupt()
+
+    monkeypatch.setattr(cli, "build_parser", interrupted)
+    try:
+        rc = cli.main(["sim"])
+    except (KeyboardInterrupt, ImportError) as e:  # not to pytest: a KeyboardInterrupt would end the session
+        pytest.fail(f"main() let {type(e).__name__} through")
+    assert rc == 130
+    assert capsys.readouterr().err == "ava: interrupted\n"
+
+    def broken() -> None:
+        raise ImportError("no module named pydrake")
+
+    monkeypatch.setattr(cli, "build_parser", broken)
+    with pytest.raises(ImportError, match="no module named pydrake"):
+        cli.main(["sim"])
