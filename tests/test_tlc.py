@@ -178,6 +178,7 @@ def test_general_command_matches_eqs_17_to_25() -> None:
     np.testing.assert_allclose(wrench[:3], hand_F(R0_GEN, P0, V0, PD, VD, AD, z), atol=1e-9)
     gyro = np.cross(w0d_hand, M_T @ w0d_hand)
     assert np.linalg.norm(gyro) > 0.15  # N·m, measured 0.294: the term is there to be dropped
+    # measured difference 1.8e-10 N·m (the finite difference in hand_tau); the gyroscopic term is 0.29 N·m
     np.testing.assert_allclose(wrench[3:], hand_tau(R0_GEN, W0_GEN, RD_GEN, WD_GEN, ALPHAD_GEN, z), atol=1e-6)
     np.testing.assert_allclose(s[6:], 0.0, atol=0)  # initialization leaves the integrals untouched
 
@@ -260,5 +261,5 @@ def test_analytic_w0d_dot_matches_a_central_difference_along_a_trajectory(seed: 
         ) / (2 * h)
         wrench, w0d, _, _ = ctl.compute(x, ref, int_R, int_p, 0.0)
         w_analytic = np.linalg.solve(M_T, wrench[3:] - np.cross(w0d, M_T @ w0d) + OMEGA_2 * M_T @ (w0 - w0d))
-        assert np.linalg.norm(w_fd) > 0.2  # rad/s², a derivative worth checking
-        np.testing.assert_allclose(w_analytic, w_fd, atol=1e-7)
+        assert np.linalg.norm(w_fd) > 0.2  # rad/s², a derivative worth checking (measured smallest 0.49)
+        np.testing.assert_allclose(w_analytic, w_fd, atol=1e-7)  # measured largest difference 1.2e-10
