@@ -182,3 +182,37 @@ def test_every_figure_shares_one_style_units_dashed_reference_solid_actual(tmp_p
     # the tracking figure draws a dashed reference in each of its six profile panels
     dashed = [ax for ax in captured_figures[0].axes if any(line.get_linestyle() == "--" for line in ax.lines)]
     assert len(dashed) == 6
+
+
+def test_tracking_figure_draws_the_logs_numbers(tmp_path, captured_figures):
+    """The tracking figure's traces are the log's data: each position panel the reference (dashed) and the
+    actual (solid) coordinate; the error panels the constant 0.1 m and 10 deg of the synthetic log, with their
+    final / max / RMS printed (all equal for a constant); the tilt panel in degrees, 5 (1 + cos t) deg, from 0 to
+    10 deg; the thrust panel each quadrotor's thrust; error and tilt panels start at y = 0."""
+    log = synthetic_log(K=200)
+    plot_tracking(log, tmp_path / "a.png")
+    (fig,) = captured_figures
+    by_title = {ax.get_title(): ax for ax in fig.axes}
+    for j, name in enumerate("xyz"):
+        ref, act = by_title[f"position {name}"].lines
+        assert ref.get_linestyle() == "--" and act.get_linestyle() == "-"
+        np.testing.assert_array_equal(ref.get_ydata(), log["p0_ref"][:, j])
+        np.testing.assert_array_equal(act.get_ydata(), log["p0"][:, j])
+        np.testing.assert_array_equal(act.get_xdata(), log["t"])
+    pos = next(ax for title, ax in by_title.items() if title.startswith("position error"))
+    att = next(ax for title, ax in by_title.items() if title.startswith("attitude error"))
+    np.testing.assert_allclose(pos.lines[0].get_ydata(), POS_ERR, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(att.lines[0].get_ydata(), ATT_ERR_DEG, rtol=0, atol=1e-9)
+    assert pos.texts[0].get_text() == "final 0.1 m\nmax 0.1 m\nRMS 0.1 m"
+    assert att.texts[0].get_text() == "final 10 deg\nmax 10 deg\nRMS 10 deg"
+    assert pos.get_ylim() == pytest.approx((0.0, 0.115))  # from 0 to 1.15 x the largest error
+    tilt = by_title["joint tilt from platform normal"]
+    for i, line in enumerate(tilt.lines):
+        np.testing.assert_allclose(line.get_ydata(), 5.0 * (1.0 + np.cos(log["t"])), rtol=1e-12)
+        assert line.get_label() == f"sub {i + 1}"
+    assert max(line.get_ydata().max() for line in tilt.lines) == pytest.approx(10.0)
+    assert tilt.get_ylim() == pytest.approx((0.0, 11.5))
+    thrust = by_title["thrust per sub-aircraft"]
+    assert len(thrust.lines) == 3
+    for i, line in enumerate(thrust.lines):
+        np.testing.assert_array_equal(line.get_ydata(), log["thrust"][:, i])
