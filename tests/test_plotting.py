@@ -184,14 +184,24 @@ def test_every_figure_shares_one_style_units_dashed_reference_solid_actual(tmp_p
     assert len(dashed) == 6
 
 
-def test_tracking_figure_draws_the_logs_numbers(tmp_path, captured_figures):
+@pytest.fixture
+def unsaved_figures(monkeypatch):
+    """Every figure the plotting module would save, kept and not rendered (the data checks need no pixels)."""
+    from matplotlib.figure import Figure
+
+    figures = []
+    monkeypatch.setattr(Figure, "savefig", lambda self, *args, **kwargs: figures.append(self))
+    return figures
+
+
+def test_tracking_figure_draws_the_logs_numbers(tmp_path, unsaved_figures):
     """The tracking figure's traces are the log's data: each position panel the reference (dashed) and the
     actual (solid) coordinate; the error panels the constant 0.1 m and 10 deg of the synthetic log, with their
     final / max / RMS printed (all equal for a constant); the tilt panel in degrees, 5 (1 + cos t) deg, from 0 to
     10 deg; the thrust panel each quadrotor's thrust; error and tilt panels start at y = 0."""
     log = synthetic_log(K=200)
     plot_tracking(log, tmp_path / "a.png")
-    (fig,) = captured_figures
+    (fig,) = unsaved_figures
     by_title = {ax.get_title(): ax for ax in fig.axes}
     for j, name in enumerate("xyz"):
         ref, act = by_title[f"position {name}"].lines
