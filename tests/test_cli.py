@@ -1,7 +1,10 @@
-"""Tests of the ``ava sim`` command, run as a subprocess (``python -m ava_drake.cli``).
+"""Tests of the ``ava sim`` command and of ``ava``'s exit codes.
 
 Bad input must end with exit code 2 and exactly one line on stderr, ``ava: error: ...``,
-naming the field and the value, never a traceback. One short run checks the log file.
+naming the field and the value, never a traceback. Those checks run ``ava_drake.cli.main`` in
+this process (the ``ava`` fixture: an exception escaping ``main`` fails the test, as a traceback
+would); the runs, the Meshcat server, Ctrl-C and bare ``ava`` run as a subprocess
+(``python -m ava_drake.cli``). Closed-loop runs are marked slow.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import subprocess
 import sys
 import time
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +42,25 @@ def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.fixture
+def ava(monkeypatch, capsys, tmp_path) -> Callable[[list[str]], subprocess.CompletedProcess]:
+    """``ava ARGS`` in this process, from ``tmp_path``: its exit code, stdout and stderr."""
+    from ava_drake.cli import main
+
+    monkeypatch.chdir(tmp_path)
+
+    def run(args: list[str]) -> subprocess.CompletedProcess:
+        capsys.readouterr()
+        try:
+            rc = main(args)
+        except SystemExit as e:  # argparse's errors
+            rc = e.code
+        out = capsys.readouterr()
+        return subprocess.CompletedProcess(args, rc, out.out, out.err)
+
+    return run
+
+
 def _assert_one_line_error(proc: subprocess.CompletedProcess, *fragments: str) -> str:
     assert "Traceback" not in proc.stderr, proc.stderr
     assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
@@ -56,50 +79,51 @@ def _write(tmp_path: Path, name: str, text: str) -> Path:
     return p
 
 
-def test_unknown_assembly_name(tmp_path):
-    proc = _run(["sim", "--assembly", "no-such-assembly", "--quiet"], tmp_path)
+def test_unknown_assembly_name(ava, tmp_path):
+    proc = ava(["sim", "--assembly", "no-such-assembly", "--quiet"])
     _assert_one_line_error(proc, "unknown assembly 'no-such-assembly'", "built-ins: prototype")
 
 
-def test_bad_assembly_yaml_unknown_key(tmp_path):
+def test_bad_assembly_yaml_unknown_key(ava, tmp_path):
     p = _write(tmp_path, "unk.yaml", "base: prototype\npayload:\n  mas: 1.5\n")
-    proc = _run(["sim", "--assembly", str(p), "--quiet"], tmp_path)
+    proc = ava(["sim", "--assembly", str(p), "--quiet"])
     _assert_one_line_error(proc, f"{p}: unknown key 'payload.mas'", "inertia, mass")
 
 
-def test_bad_assembly_yaml_rank_deficient(tmp_path):
+def test_bad_assembly_yaml_rank_deficient(ava, tmp_path):
     p = _write(
         tmp_path,
         "line.yaml",
         "base: prototype\nsub_aircraft:\n"
         "  - {position: [0.5, 0.0, 0.0]}\n  - {position: [0.0, 0.0, 0.0]}\n  - {position: [-0.5, 0.0, 0.0]}\n",
     )
-    proc = _run(["sim", "--assembly", str(p), "--quiet"], tmp_path)
+    proc = ava(["sim", "--assembly", str(p), "--quiet"])
     _assert_one_line_error(proc, f"{p}: field 'sub_aircraft[*].position' gives rank(N) = 5 < 6 with n = 3")
 
 
-def test_unknown_scenario(tmp_path):
-    proc = _run(["sim", "--scenario", "no-such-scenario", "--quiet"], tmp_path)
+def test_unknown_scenario(ava, tmp_path):
+    proc = ava(["sim", "--scenario", "no-such-scenario", "--quiet"])
     _assert_one_line_error(proc, "unknown scenario 'no-such-scenario'", ", ".join(builtin_scenarios()))
 
 
 @pytest.mark.parametrize("value", ["-1", "nan"])
-def test_bad_duration(tmp_path, value):
-    proc = _run(["sim", "--duration", value, "--quiet"], tmp_path)
+def test_bad_duration(ava, tmp_path, value):
+    proc = ava(["sim", "--duration", value, "--quiet"])
     _assert_one_line_error(proc, f"argument --duration: '{value}' must be a finite number > 0")
 
 
-def test_log_wrong_suffix(tmp_path):
-    proc = _run(["sim", "--duration", "0.1", "--log", "out.txt", "--quiet"], tmp_path)
+def test_log_wrong_suffix(ava, tmp_path):
+    proc = ava(["sim", "--duration", "0.1", "--log", "out.txt", "--quiet"])
     _assert_one_line_error(proc, "--log 'out.txt' must end in .npz")
     assert not (tmp_path / "out.txt").exists()
 
 
-def test_unknown_controller(tmp_path):
-    proc = _run(["sim", "--controller", "foo", "--quiet"], tmp_path)
+def test_unknown_controller(ava, tmp_path):
+    proc = ava(["sim", "--controller", "foo", "--quiet"])
     _assert_one_line_error(proc, "argument --controller: invalid choice: 'foo'", "'tlc'")
 
 
+@pytest.mark.slow
 def test_short_hover_run_writes_log_and_plot(tmp_path):
     log, plot = tmp_path / "X.npz", tmp_path / "Y.png"
     proc = _run(
@@ -204,6 +228,7 @@ def _errors(log: dict) -> tuple[np.ndarray, np.ndarray]:
     return e_p, np.degrees(np.arccos(np.clip((tr - 1) / 2, -1, 1)))
 
 
+@pytest.mark.slow
 def test_sim_controller_mpc_flies_the_mpc(sim_runs):
     """The MPC run: its log says mpc, its wrench commands are not the TLC's (the same plant, state and
     reference at t = 0), and it brings the 0.245 m / 10.7 deg initial error down within 1 s."""
@@ -228,6 +253,7 @@ def test_sim_controller_mpc_flies_the_mpc(sim_runs):
     assert dF > 1.0, dF  # measured 1.86 N (1.76 N at the first steps)
 
 
+@pytest.mark.slow
 def test_sim_allocator_bounded_keeps_the_quadrotors_in_their_cones(sim_runs):
     """With 6 deg cones N+ tilts past them (217 samples x sub-aircraft over 6 deg, up to 7.8 deg); the bounded
     allocator (cones narrowed by its 2 deg margin, to 4 deg) keeps every tilt under 6 deg (measured max 3.8),
@@ -248,6 +274,7 @@ def test_sim_allocator_bounded_keeps_the_quadrotors_in_their_cones(sim_runs):
     assert sb["final error (m, deg)"][0] > 2 * sp["final error (m, deg)"][0]  # measured 0.234 vs 0.069 m
 
 
+@pytest.mark.slow
 def test_sim_html_is_a_meshcat_recording_of_the_run(sim_runs):
     """The HTML file embeds the scene (platform, ghost, each quadrotor's parts) and an animation at 32 frames/s
     whose platform track is the logged payload pose: frame k is t = k/32 s, log sample 16 k (at 512 Hz)."""
@@ -296,6 +323,7 @@ def _popen(args: list[str], cwd: Path) -> subprocess.Popen:
     )  # fmt: skip
 
 
+@pytest.mark.slow
 def test_sim_meshcat_serves_on_loopback_and_runs_at_real_time(tmp_path):
     """``--meshcat`` prints a loopback URL that serves the viewer while the run goes on, and paces the run at
     real time: 1.5 s simulated take at least about 1.5 s of wall time (Drake sleeps when ahead)."""
@@ -329,16 +357,17 @@ def test_bare_ava_prints_the_usage_and_exits_2(tmp_path):
     assert commands == ["sim", "compare", "campaign", "bench", "faults", "can"]
 
 
-def test_unwritable_log_is_one_line_naming_the_path_exit_2(tmp_path):
+def test_unwritable_log_is_one_line_naming_the_path_exit_2(ava, tmp_path):
     """A log path that is a directory, and one under a regular file: exit 2, one line naming the path."""
     (tmp_path / "taken.npz").mkdir()
-    proc = _run(["sim", "--duration", "0.05", "--log", str(tmp_path / "taken.npz"), "--quiet"], tmp_path)
+    proc = ava(["sim", "--duration", "0.05", "--log", str(tmp_path / "taken.npz"), "--quiet"])
     _assert_one_line_error(proc, f"cannot write '{tmp_path / 'taken.npz'}'", "Is a directory")
     _write(tmp_path, "file", "")
-    proc = _run(["sim", "--duration", "0.05", "--log", str(tmp_path / "file" / "sub" / "x.npz"), "--quiet"], tmp_path)
+    proc = ava(["sim", "--duration", "0.05", "--log", str(tmp_path / "file" / "sub" / "x.npz"), "--quiet"])
     _assert_one_line_error(proc, f"cannot write '{tmp_path / 'file' / 'sub'}'", "Not a directory")
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_a_run_is_one_line_exit_130(tmp_path):
     """SIGINT to a running ``ava sim`` (30 s at real time, interrupted after about 1 s): exit 130 within a few
     seconds, ``ava: interrupted`` on stderr (besides Drake's Meshcat log line), no traceback, no summary."""

@@ -1,4 +1,8 @@
-"""`ava compare`: the report's numbers are the runs' numbers, and the inputs are identical across controllers."""
+"""`ava compare`: the report's numbers are the runs' numbers, and the inputs are identical across controllers.
+
+The comparison (6 closed-loop runs of 1.5 s) runs once per module, in this process, with a spy on each run;
+its tests are marked slow.
+"""
 
 from __future__ import annotations
 
@@ -6,9 +10,6 @@ import contextlib
 import csv
 import io
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -87,6 +88,7 @@ def compare_dir(tmp_path_factory):
     return out, stdout.getvalue(), calls
 
 
+@pytest.mark.slow
 def test_report_files_and_one_row_per_run(compare_dir):
     out, stdout, _ = compare_dir
     rows = list(csv.DictReader((out / "results.csv").open()))
@@ -103,6 +105,7 @@ def test_report_files_and_one_row_per_run(compare_dir):
     assert "report:" in stdout and "6 runs, 0 stopped early" in stdout
 
 
+@pytest.mark.slow
 def test_report_numbers_are_recomputed_from_the_logs(compare_dir):
     out, _, _ = compare_dir
     rows = list(csv.DictReader((out / "results.csv").open()))
@@ -120,6 +123,7 @@ def test_report_numbers_are_recomputed_from_the_logs(compare_dir):
     assert line.split("|")[2].strip().startswith(f"{np.mean(tlc):.4f} ±")
 
 
+@pytest.mark.slow
 def test_both_controllers_see_identical_conditions(compare_dir):
     out, _, _ = compare_dir
     a = dict(np.load(out / "logs" / "hover-wind_seed1_tlc.npz"))
@@ -139,6 +143,7 @@ def _call(calls: list[dict], scenario: str, controller: str, k: int) -> dict:
     return [c for c in calls if c["scenario"] == scenario and c["controller"] == controller][k]
 
 
+@pytest.mark.slow
 def test_both_controllers_of_a_seed_get_the_same_seeds_disturbance_and_noise(compare_dir):
     """hover-wind.yaml sets disturbance seed 7 and noise seed 11; seed index s offsets both by s. For each s both
     controllers' runs get those seeds (in the run and in the log's meta) and their disturbance sources and
@@ -162,6 +167,7 @@ def test_both_controllers_of_a_seed_get_the_same_seeds_disturbance_and_noise(com
         assert h["disturbance"] is None and h["noise"] is None
 
 
+@pytest.mark.slow
 def test_different_seeds_get_different_disturbance_and_noise(compare_dir):
     """Seeds 0 and 1 of hover-wind: the disturbance signals differ (the force is bounded by 6 N and half of it
     is a bias of random direction, so two seeds' forces differ by a good part of that: measured max |delta f|
@@ -180,17 +186,19 @@ def test_different_seeds_get_different_disturbance_and_noise(compare_dir):
     assert 0.005 < float(np.sqrt(np.mean(a["noise"][:, 0:3] ** 2))) < 0.02
 
 
-def test_bad_compare_input_is_one_line_exit_2(tmp_path):
-    env = {**os.environ, "MPLBACKEND": "Agg"}
+def test_bad_compare_input_is_one_line_exit_2(tmp_path, capsys):
+    """Bad input ends as one line and exit 2 before any run (``ava_drake.cli.main`` in this process: an exception
+    escaping it fails the test, as a traceback would); nothing is written to ``--out``."""
+    from ava_drake.cli import main
+
     for args, fragment in (
         (["--controllers", "tlc", "pid"], "--controllers: unknown 'pid'"),
-        (["--scenarios", "nope"], "unknown scenario 'nope'"),
+        (["--scenarios", "hover", "nope"], "unknown scenario 'nope'"),
         (["--seeds", "0"], "--seeds 0: give at least 1"),
     ):
-        r = subprocess.run(
-            [sys.executable, "-m", "ava_drake.cli", "compare", *args, "--out", str(tmp_path / "o"), "--quiet"],
-            capture_output=True, text=True, env=env, timeout=120,
-        )  # fmt: skip
-        assert r.returncode == 2
-        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-        assert len(lines) == 1 and lines[0].startswith("ava: error:") and fragment in lines[0], r.stderr
+        capsys.readouterr()
+        assert main(["compare", *args, "--out", str(tmp_path / "o"), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("ava: error:") and fragment in lines[0], err
+        assert not (tmp_path / "o").exists()
