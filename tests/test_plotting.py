@@ -226,3 +226,38 @@ def test_tracking_figure_draws_the_logs_numbers(tmp_path, unsaved_figures):
     assert len(thrust.lines) == 3
     for i, line in enumerate(thrust.lines):
         np.testing.assert_array_equal(line.get_ydata(), log["thrust"][:, i])
+
+
+def test_comparison_sub_attitude_and_reliability_figures_draw_the_numbers(tmp_path, unsaved_figures):
+    """Figures 14-15: each controller's per-axis error is 0.1 m along (2, -1, 2)/3 = (0.0667, -0.0333, 0.0667) m,
+    norm 0.1 m, angle 10 deg, for the offset log, and 0 for a log on its reference. Figure 11: each quadrotor
+    is its setpoint tilted 4 deg about body x, so its thrust axis is 4 deg off. Figure 16: n = 3 with no failure
+    tolerated loses control with P = 1 - (1 - p)^3, 0.029701 at p = 0.01 (DESIGN.md, Remark 8)."""
+    off = synthetic_log(K=120)
+    on = dict(off, p0=off["p0_ref"].copy(), R0=off["R0_ref"].copy())
+    plot_error_comparison({"tlc": off, "mpc": on}, tmp_path / "c.png")
+    log, R_d = _with_subs(synthetic_log(K=120))
+    plot_sub_attitude(log, 2, R_d, tmp_path / "b.png")
+    plot_reliability({"n = 3": (3, 0)}, tmp_path / "d.png")
+    comparison, sub, reliability = unsaved_figures
+    titled = {ax.get_title(): ax for ax in comparison.axes}
+    for name, value in zip("xyz", np.array([2.0, -1.0, 2.0]) / 3.0 * POS_ERR, strict=True):
+        tlc, mpc = titled[f"position error {name}"].lines
+        assert (tlc.get_label(), mpc.get_label()) == ("tlc", "mpc")
+        np.testing.assert_allclose(tlc.get_ydata(), value, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(mpc.get_ydata(), 0.0, rtol=0, atol=1e-12)
+    norm = next(ax for title, ax in titled.items() if title.startswith("position error $"))
+    angle = next(ax for title, ax in titled.items() if title.startswith("attitude error"))
+    np.testing.assert_allclose(norm.lines[0].get_ydata(), POS_ERR, atol=1e-12)
+    np.testing.assert_allclose(angle.lines[0].get_ydata(), ATT_ERR_DEG, atol=1e-9)
+    np.testing.assert_allclose(angle.lines[1].get_ydata(), 0.0, atol=1e-5)  # arccos near 1: ~1e-8 rad
+    axis_err = next(ax for ax in sub.axes if ax.get_title().startswith("thrust-axis error"))
+    np.testing.assert_allclose(axis_err.lines[0].get_ydata(), 4.0, atol=1e-9)
+    assert sub.axes[0].get_title() == "sub 3 roll"
+    ax = reliability.axes[0]
+    one, n3 = ax.lines
+    np.testing.assert_allclose(one.get_ydata(), one.get_xdata(), atol=0)
+    p = n3.get_xdata()
+    assert p[40] == pytest.approx(0.01, abs=1e-15)
+    assert n3.get_ydata()[40] == pytest.approx(0.029701, abs=1e-12)
+    np.testing.assert_allclose(n3.get_ydata(), 1.0 - (1.0 - p) ** 3, rtol=1e-12, atol=1e-15)
