@@ -263,3 +263,48 @@ def test_analytic_w0d_dot_matches_a_central_difference_along_a_trajectory(seed: 
         w_analytic = np.linalg.solve(M_T, wrench[3:] - np.cross(w0d, M_T @ w0d) + OMEGA_2 * M_T @ (w0 - w0d))
         assert np.linalg.norm(w_fd) > 0.2  # rad/s², a derivative worth checking (measured smallest 0.49)
         np.testing.assert_allclose(w_analytic, w_fd, atol=1e-7)  # measured largest difference 1.2e-10
+
+
+def test_position_gains_follow_the_poles_for_any_damping() -> None:
+    """ζ₃ = 0.7 (not 1, where 2ζ₃ and 2/ζ₃ agree): (s + 0.5)(s² + 2·0.7·1.5 s + 2.25) = s³ + 2.6 s² + 3.3 s
+    + 1.125, so K_3 = 2.6, K_4 = 3.3. Level, e_p = (0.1, 0, 0) m, ė_p = (0, 0.2, 0) m/s, no integral yet:
+    F_0d = 6.24·(−3.3·0.1, −2.6·0.2, 9.81) = (−2.0592, −3.2448, 61.2144) N."""
+    asm = load_assembly({"base": "prototype", "tlc": {"zeta_pos": 0.7}})
+    np.testing.assert_allclose(np.poly(np.roots([1.0, 2 * 0.7 * 1.5, 2.25]).tolist() + [-0.5]), [1, 2.6, 3.3, 1.125])
+    z = np.zeros(3)
+    x, ref = pack(PD + [0.1, 0.0, 0.0], np.eye(3), [0.0, 0.2, 0.0], z, PD, z, z, np.eye(3), z, z)
+    wrench, _, _, _ = TlcController(asm).compute(x, ref, z, z, 0.0)
+    np.testing.assert_allclose(wrench, [-2.0592, -3.2448, 61.2144, 0.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_attitude_integral_is_clamped_from_below_too() -> None:
+    """A −90° yaw error held 10 s: ∫e_R,z would reach −10 rad·s, clamped at −1; w_0d,z = +2.4 + 1.44 → +1.5."""
+    z = np.zeros(3)
+    x, ref = pack(PD, rot((0.0, 0.0, -90.0)), z, z, PD, z, z, np.eye(3), z, z)
+    _, w0d, s = drive(x, ref, 1280)
+    np.testing.assert_allclose(s[6:9], [0.0, 0.0, -INT_R_LIM], atol=1e-12)
+    np.testing.assert_allclose(w0d, [0.0, 0.0, W_LIM], atol=1e-12)
+
+
+def test_wrench_is_held_and_rate_command_is_direct() -> None:
+    """The wrench is the discrete state, held between updates (no direct feedthrough from either input), while
+    angular_velocity_command is computed from the current inputs (feedthrough)."""
+    ctl = TlcController(ASM)
+    wrench, w0d = ctl.GetOutputPort("wrench_command"), ctl.GetOutputPort("angular_velocity_command")
+    for name in ("payload_state", "reference"):
+        u = ctl.GetInputPort(name).get_index()
+        assert not ctl.HasDirectFeedthrough(u, wrench.get_index())
+        assert ctl.HasDirectFeedthrough(u, w0d.get_index())
+
+
+def test_step_times_are_durations_of_each_update() -> None:
+    """One wall-time duration (s) per periodic update: positive and far below a clock reading (measured
+    0.05-0.08 ms each; the 50 ms ceiling leaves room for a loaded machine)."""
+    x, ref = pack(P0, R0_GEN, V0, W0_GEN, PD, VD, AD, RD_GEN, WD_GEN, ALPHAD_GEN)
+    ctl = TlcController(ASM)
+    sim = Simulator(ctl)
+    ctl.GetInputPort("payload_state").FixValue(sim.get_mutable_context(), x)
+    ctl.GetInputPort("reference").FixValue(sim.get_mutable_context(), ref)
+    sim.AdvanceTo(10 * DT)
+    assert len(ctl.step_times) == 10
+    assert all(0.0 < s < 0.05 for s in ctl.step_times)
