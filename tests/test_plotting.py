@@ -140,22 +140,16 @@ def test_plot_sub_attitude_writes_a_png_and_checks_shapes(tmp_path):
 
 
 @pytest.fixture
-def captured_figures(monkeypatch):
-    """Every figure the plotting module saves, kept for inspection."""
+def unsaved_figures(monkeypatch):
+    """Every figure the plotting module would save, kept and not rendered (the data checks need no pixels)."""
     from matplotlib.figure import Figure
 
     figures = []
-    original = Figure.savefig
-
-    def savefig(self, *args, **kwargs):
-        figures.append(self)
-        return original(self, *args, **kwargs)
-
-    monkeypatch.setattr(Figure, "savefig", savefig)
+    monkeypatch.setattr(Figure, "savefig", lambda self, *args, **kwargs: figures.append(self))
     return figures
 
 
-def test_every_figure_shares_one_style_units_dashed_reference_solid_actual(tmp_path, captured_figures):
+def test_every_figure_shares_one_style_units_dashed_reference_solid_actual(tmp_path, unsaved_figures):
     """The project's figures: every axis labelled with a unit, references dashed in one colour, data solid."""
     from matplotlib import colors
 
@@ -164,9 +158,9 @@ def test_every_figure_shares_one_style_units_dashed_reference_solid_actual(tmp_p
     plot_sub_attitude(log, 0, R_d, tmp_path / "b.png")
     plot_error_comparison({"tlc": log, "mpc": synthetic_log(K=120)}, tmp_path / "c.png")
     plot_reliability({"n = 3": (3, 0)}, tmp_path / "d.png")
-    assert len(captured_figures) == 4
+    assert len(unsaved_figures) == 4
     ref = colors.to_rgba(REFERENCE_COLOR)
-    for fig in captured_figures:
+    for fig in unsaved_figures:
         axes = [ax for ax in fig.axes if ax.lines]
         assert axes
         for ax in axes:
@@ -180,18 +174,8 @@ def test_every_figure_shares_one_style_units_dashed_reference_solid_actual(tmp_p
         bottom = [ax for ax in axes if ax.get_xlabel()]
         assert bottom and all(ax.get_xlabel() in ("t (s)", r"$P(f_1)$: one autopilot fails") for ax in bottom)
     # the tracking figure draws a dashed reference in each of its six profile panels
-    dashed = [ax for ax in captured_figures[0].axes if any(line.get_linestyle() == "--" for line in ax.lines)]
+    dashed = [ax for ax in unsaved_figures[0].axes if any(line.get_linestyle() == "--" for line in ax.lines)]
     assert len(dashed) == 6
-
-
-@pytest.fixture
-def unsaved_figures(monkeypatch):
-    """Every figure the plotting module would save, kept and not rendered (the data checks need no pixels)."""
-    from matplotlib.figure import Figure
-
-    figures = []
-    monkeypatch.setattr(Figure, "savefig", lambda self, *args, **kwargs: figures.append(self))
-    return figures
 
 
 def test_tracking_figure_draws_the_logs_numbers(tmp_path, unsaved_figures):
