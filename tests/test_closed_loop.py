@@ -226,9 +226,11 @@ def test_runs_are_reproducible_and_seeded():
     a = run_simulation(asm, sc, duration=1.0)
     b = run_simulation(asm, sc, duration=1.0)
     np.testing.assert_array_equal(a.log["p0"], b.log["p0"])
-    other = load_scenario({"base": "hover-wind", "disturbance": {"seed": 8}, "noise": {"seed": 12}})
-    c = run_simulation(asm, other, duration=1.0)
-    assert np.abs(a.log["p0"] - c.log["p0"]).max() > 1e-5
+    # each seed shapes its own signal: over 1 s, another disturbance seed moves the platform by 0.115 m
+    # (measured), another noise seed by 0.0017 m (measured; the noise reaches the plant through the controller)
+    for change, floor in (({"disturbance": {"seed": 8}}, 0.05), ({"noise": {"seed": 12}}, 0.0008)):
+        c = run_simulation(asm, load_scenario({"base": "hover-wind", **change}), duration=1.0)
+        assert np.abs(a.log["p0"] - c.log["p0"]).max() > floor, change
 
 
 def test_a_diverging_run_stops_with_a_reason_not_a_nan(tmp_path):
@@ -240,7 +242,7 @@ def test_a_diverging_run_stops_with_a_reason_not_a_nan(tmp_path):
     asm = load_assembly({"base": "prototype", "tlc": {"omega_att_inner": 400.0}})
     r = run_simulation(asm, load_scenario("hover"), duration=10.0)
     assert r.status in (ExitStatus.ANGULAR_RATE_RUNAWAY, ExitStatus.SUB_RATE_RUNAWAY, ExitStatus.POSITION_RUNAWAY)
-    assert r.sim_time < 10.0
+    assert r.sim_time < 4.5  # s, measured 2.156 s (ANGULAR_RATE_RUNAWAY, |w_0| = 20.04 rad/s > 20 rad/s)
     assert "run stopped at t =" in r.message and r.status.value in r.message
     assert np.all(np.isfinite(r.log["p0"])) and np.all(np.isfinite(r.log["w0"]))
     from ava_drake.errors import SimulationDiverged
