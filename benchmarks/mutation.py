@@ -22,8 +22,9 @@ into the copy's pyproject.toml, and runs `mutmut run` there. mutmut 3 rewrites e
 into a trampoline holding all its mutants, records which selected tests call which function, then forks one
 child per mutant that runs only those tests (with -x) and selects the mutant by an environment variable, so
 pydrake, numpy and casadi are imported once per module, not once per mutant. Children fork from a server
-process that has imported the heavy libraries but has not run any test (process_isolation = forkserver), so
-no state left by the clean run leaks into a mutant's run.
+process that has collected the selected tests (so pydrake and the test modules are imported) but has not run
+any (process_isolation = forkserver, forkserver_warmup = collect), so no state left by the clean run (caches,
+module globals) leaks into a mutant's run.
 
 Output: per module, the score (killed / total; a timeout counts as killed, "no tests" counts as survived:
 no selected test calls that function), then each surviving mutant as file:line and its diff; all of it also
@@ -53,23 +54,6 @@ REPO = Path(__file__).resolve().parents[1]
 # Every package the tests import must be inside mutmut's copy: mutmut removes the tree from sys.path, and a
 # package left out would be imported from the editable install (the main checkout), not from the copy.
 SOURCE_PACKAGES = ["ava_drake", "mpc", "hardware_interface", "diagrams"]
-
-# Imported once in mutmut's fork server, so each mutant's child starts with them loaded.
-PRELOAD = [
-    "numpy",
-    "scipy.linalg",
-    "scipy.optimize",
-    "pydrake.all",
-    "casadi",
-    "osqp",
-    "yaml",
-    "can",
-    "cantools",
-    "matplotlib",
-    "matplotlib.pyplot",
-    "hypothesis",
-    "pytest",
-]
 
 NOT_SLOW = ["-m", "not slow"]
 
@@ -167,17 +151,13 @@ def toml_list(items: list[str]) -> str:
     return "[" + ", ".join(json.dumps(s) for s in items) + "]"
 
 
-def write_config(
-    copy: Path, source: str, tests: list[str], workdir: Path, timeout_multiplier: float, timeout_constant: float
-) -> None:
+def write_config(copy: Path, source: str, tests: list[str], timeout_multiplier: float, timeout_constant: float) -> None:
     """Append [tool.mutmut] to the copy's pyproject.toml (the tree's own file is never touched)."""
     pyproject = copy / "pyproject.toml"
     text = pyproject.read_text()
     if "[tool.mutmut]" in text:
         text = text[: text.index("[tool.mutmut]")]
     also_copy = sorted(p.name for p in copy.iterdir() if p.name not in SOURCE_PACKAGES and p.name != "pyproject.toml")
-    preload = workdir / "preload.txt"
-    preload.write_text("\n".join(PRELOAD) + "\n")
     text += f"""
 [tool.mutmut]
 source_paths = {toml_list(SOURCE_PACKAGES)}
@@ -186,8 +166,7 @@ also_copy = {toml_list(also_copy)}
 pytest_add_cli_args = ["-p", "no:randomly", "-p", "no:cacheprovider", "-W", "ignore::DeprecationWarning"]
 pytest_add_cli_args_test_selection = {toml_list(tests)}
 process_isolation = "forkserver"
-forkserver_warmup = "import"
-preload_modules_file = {json.dumps(str(preload))}
+forkserver_warmup = "collect"
 timeout_multiplier = {timeout_multiplier}
 timeout_constant = {timeout_constant}
 use_git_change_detection = false
@@ -274,7 +253,7 @@ def run_module(
         if missing:
             result.error = f"test file(s) missing in {tree}: {', '.join(missing)}"
             return result
-        write_config(copy, source, tests, workdir, timeout_multiplier, timeout_constant)
+        write_config(copy, source, tests, timeout_multiplier, timeout_constant)
         env = dict(os.environ, MPLBACKEND="Agg", PYTHONDONTWRITEBYTECODE="1")
         log = workdir / "mutmut.log"
         print(f"[{name}] mutmut run in {copy} (log {log}); tests: {shlex.join(tests)}", flush=True)
