@@ -475,6 +475,14 @@ def test_thrust_vectors_and_wrench_by_hand():
         F, tau = eom.wrench_from_sub_attitudes_f(R_WP.ravel().tolist(), q_subs, T.tolist(), l.tolist())
         np.testing.assert_allclose(F, [30, -20, 10], atol=1e-13)
         np.testing.assert_allclose(tau, [0, 20, 0], atol=1e-13)
+    # joints permuted, l = (e_x, e_z, e_y): τ_0 = e_x × Y_1 + e_z × Y_2 + e_y × Y_3 = (0, −10, 0) + (20, 0, 0)
+    # + (0, 0, −30) = (20, −10, −30) N m (every term of the cross product now carries a non-zero product)
+    l = np.eye(3)[[0, 2, 1]]
+    N = np.vstack([np.hstack([np.eye(3)] * 3), np.hstack([hat(li) for li in l])])
+    np.testing.assert_allclose(eom.wrench_from_thrust_vectors(N, Y)[1], [20, -10, -30], atol=1e-13)
+    q_subs = [v for q in qs for v in q]
+    _, tau = eom.wrench_from_sub_attitudes_f(R_WP.ravel().tolist(), q_subs, T.tolist(), l.tolist())
+    np.testing.assert_allclose(tau, [20, -10, -30], atol=1e-13)
 
 
 def test_hover_thrust_cancels_gravity_and_balances_the_prototype():
@@ -565,4 +573,5 @@ def test_eom_casadi_backend_equals_numpy_backend():
     np.testing.assert_allclose(np.array(al_c).ravel(), alpha, atol=1e-12)
     assert np.array(ca.DM(eom.CasadiOps().zeros3())).shape == (3, 1)
     np.testing.assert_array_equal(eom.NumpyOps.zeros3(), np.zeros(3))
-    np.testing.assert_array_equal(eom.NumpyOps.vec(1, 2, 3), [1.0, 2.0, 3.0])
+    v = eom.NumpyOps.vec(1, 2, 3)
+    assert v.dtype == np.float64 and v.tolist() == [1.0, 2.0, 3.0]  # ints in, floats out
