@@ -486,6 +486,34 @@ def test_link_health_marks_only_the_silent_node_lost_and_recovers_when_its_telem
     assert br.store.nodes[2].att_seq == 1025 - 256 and br.store.nodes[1].att_seq == 1025
 
 
+@pytest.mark.parametrize(
+    "n_lost",
+    [
+        pytest.param(256, id="256-frames"),
+        pytest.param(
+            264,
+            id="264-frames",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="known bug (reported in issue 11's note): after an outage of N frames the next counter is "
+                "(N + 1) mod 16 ahead; for 9..15 (and 0) CounterTracker calls fresh frames stale (repeated) until "
+                "the counter wraps, so recovery comes up to 8 periods late (measured: 8 for N = 264)",
+            ),
+        ),
+    ],
+)
+def test_link_health_recovers_on_the_first_frame_after_an_outage_of_any_length(n_lost):
+    """CAN keeps one sender's frames in order (DESIGN.md section 7), so the first frame after an outage is new,
+    whatever its counter: node 2 must be healthy again at the update that sees it, t1 = 2 + n_lost/256 s, and
+    no frame of it counted stale or repeated."""
+    t1 = 2.0 + n_lost * PERIOD
+    br, pr = _run_bridge(_CaptureBus(), 4.0, telemetry=lambda b: _Telemetry(b, cut_node=2, t0=2.0, t1=t1), probe=True)
+    t = np.array([r[0] for r in pr.rows]) - 0.5 * PERIOD
+    lost = t[np.array([r[1] for r in pr.rows])[:, 1] < 0.5]
+    assert lost[-1] + PERIOD == pytest.approx(t1, abs=1e-9)
+    assert br.stats()["stale_counters"] == 0 and br.stats()["repeated_counters"] == 0
+
+
 def test_the_central_heartbeat_goes_out_at_1_hz_with_the_protocol_fields():
     """In 2.5 s: HEARTBEATs at 0, 1 and 2 s from node 0, ID priority 16 | type 0x0A01 | node 0 = 0x100A0100
     (extended), payload (DBC: uptime u32 at bit 0, health u8 at 32, mode u8 at 40, vendor u16 at 48, little
