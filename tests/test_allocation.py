@@ -407,3 +407,110 @@ def test_safe_mode_reference_latches_and_descends():
     )
     c0.SetDiscreteState(s0.EvalUniquePeriodicDiscreteUpdate(c0))
     assert s0.GetOutputPort("safe_mode").Eval(c0)[0] == 1.0
+
+
+def _held_case():
+    """tetra4 with headings (0°, 90°, −30°, 180°), platform at yaw 0.3 rad, roll 0.2 rad; node index 1 lost its
+    link and holds 10 N level in world (FailureMonitor reports it unavailable and holding)."""
+    from dataclasses import replace
+
+    from ava_drake.rotations import rotmat_to_quat
+
+    tetra = load_assembly(str(ASSEMBLIES / "tetra4.yaml"))
+    heads = np.radians([0.0, 90.0, -30.0, 180.0])
+    asm = replace(tetra, subs=tuple(replace(s, heading=h) for s, h in zip(tetra.subs, heads, strict=True)))
+    R_WP = _rot([np.degrees(0.2), 0.0, np.degrees(0.3)])
+    x = np.r_[0.0, 0.0, 1.0, rotmat_to_quat(R_WP), np.zeros(6)]
+    u = np.array([1.0, -2.0, asm.m_t * asm.gravity, 0.3, -0.2, 0.1])
+    return asm, heads, R_WP, x, u
+
+
+@pytest.mark.parametrize("kind", ["pinv", "bounded"])
+def test_link_lost_node_is_commanded_what_it_holds_and_the_rest_make_up_the_wrench(kind: str):
+    """The held node's thrust vector is 10 N along world up, in F1 R_WPᵀ e3 = 10 (third row of R_WP); its setpoint is
+    level at the payload's yaw plus its heading (0.3 rad + 90°); the others meet u − N_1 Y_1, so N Y = u in all
+    (tetra4 keeps rank 6 without node 1). For N⁺ the others' share is the minimum-norm solution (numpy lstsq on
+    the nine remaining columns)."""
+    from ava_drake.systems.allocator import BoundedAllocator, PseudoInverseAllocator
+
+    asm, heads, R_WP, x, u = _held_case()
+    alloc = PseudoInverseAllocator(asm) if kind == "pinv" else BoundedAllocator(asm)
+    ctx = alloc.CreateDefaultContext()
+    alloc.GetInputPort("wrench_command").FixValue(ctx, u)
+    alloc.GetInputPort("payload_state").FixValue(ctx, x)
+    free = alloc.GetOutputPort("thrust_vectors").Eval(ctx).reshape(4, 3).copy()
+    alloc.GetInputPort("sub_available").FixValue(ctx, [1.0, 0.0, 1.0, 1.0])
+    alloc.GetInputPort("held_thrust").FixValue(ctx, [0.0, 10.0, 0.0, 0.0])
+    Y = alloc.GetOutputPort("thrust_vectors").Eval(ctx).reshape(4, 3)
+    T = alloc.GetOutputPort("thrust_command").Eval(ctx)
+    q = alloc.GetOutputPort("attitude_command").Eval(ctx).reshape(4, 4)
+    np.testing.assert_allclose(Y[1], 10.0 * R_WP[2, :], atol=1e-12)
+    assert T[1] == 10.0
+    yaw = 0.3 + heads[1]
+    want = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+    np.testing.assert_allclose(q[1] * np.sign(q[1] @ want), want, atol=1e-12)
+    tol = 1e-9 if kind == "pinv" else 2e-3  # OSQP's eps 1e-5
+    np.testing.assert_allclose(asm.N @ Y.ravel(), u, atol=tol)
+    np.testing.assert_allclose(T[[0, 2, 3]], np.linalg.norm(Y[[0, 2, 3]], axis=1), atol=tol)
+    assert np.abs(Y - free).max() > 1.0  # the held node changed everyone's share (measured 4.6 N pinv)
+    if kind == "pinv":
+        cols = np.r_[0:3, 6:12]
+        rest = u - asm.N[:, 3:6] @ Y[1]
+        np.testing.assert_allclose(
+            Y[[0, 2, 3]].ravel(), np.linalg.lstsq(asm.N[:, cols], rest, rcond=None)[0], atol=1e-9
+        )
+    # the node comes back: held 0, available again -> the free allocation (the memo sees the input change)
+    alloc.GetInputPort("sub_available").FixValue(ctx, np.ones(4))
+    alloc.GetInputPort("held_thrust").FixValue(ctx, np.zeros(4))
+    back = alloc.GetOutputPort("thrust_vectors").Eval(ctx).reshape(4, 3)
+    if kind == "pinv":
+        np.testing.assert_allclose(back, free, atol=1e-12)
+    else:
+        # OSQP warm-starts from the held solution and stops within eps 1e-5: the null space of N (6-D here) is
+        # fixed only by ε = 1e-6, so the split is history-dependent (measured: up to 8.7 N from the cold solve)
+        np.testing.assert_allclose(asm.N @ back.ravel(), u, atol=tol)
+        inside(asm, back)
+
+
+@pytest.mark.parametrize("kind", ["pinv", "bounded"])
+def test_lost_node_without_hold_gets_nothing_and_setpoints_follow_the_inputs(kind: str):
+    """A motor failure (unavailable, nothing held): T = 0 and Y = 0 for it, N Y = u for the rest. Changing
+    the wrench or the attitude input changes the outputs (the memo keys on every input)."""
+    from ava_drake.systems.allocator import BoundedAllocator, PseudoInverseAllocator
+
+    asm, heads, R_WP, x, u = _held_case()
+    alloc = PseudoInverseAllocator(asm) if kind == "pinv" else BoundedAllocator(asm)
+    ctx = alloc.CreateDefaultContext()
+    alloc.GetInputPort("wrench_command").FixValue(ctx, u)
+    alloc.GetInputPort("payload_state").FixValue(ctx, x)
+    alloc.GetInputPort("sub_available").FixValue(ctx, [1.0, 1.0, 0.0, 1.0])
+    Y = alloc.GetOutputPort("thrust_vectors").Eval(ctx).reshape(4, 3)
+    T = alloc.GetOutputPort("thrust_command").Eval(ctx)
+    tol = 1e-9 if kind == "pinv" else 2e-3
+    np.testing.assert_allclose(Y[2], 0.0, atol=1e-4)
+    assert T[2] == 0.0 or kind == "pinv" and T[2] < 1e-9
+    np.testing.assert_allclose(asm.N @ Y.ravel(), u, atol=tol)
+    if kind == "bounded":
+        assert np.all(T[[0, 1, 3]] >= asm.thrust_min[[0, 1, 3]]) and np.all(T <= asm.thrust_max)
+    u2 = u + np.array([0.0, 0.0, 5.0, 0.0, 0.0, 0.0])
+    alloc.GetInputPort("wrench_command").FixValue(ctx, u2)
+    np.testing.assert_allclose(asm.N @ alloc.GetOutputPort("thrust_vectors").Eval(ctx), u2, atol=tol)
+    x2 = x.copy()
+    x2[3:7] = [1.0, 0.0, 0.0, 0.0]  # level, yaw 0: the setpoints' x-axes turn back by the payload's yaw
+    q_before = alloc.GetOutputPort("attitude_command").Eval(ctx).copy()
+    alloc.GetInputPort("payload_state").FixValue(ctx, x2)
+    assert np.abs(alloc.GetOutputPort("attitude_command").Eval(ctx) - q_before).max() > 0.05
+
+
+def test_held_wrench_by_hand():
+    """held_wrench: nodes holding T_i level in world push R_WPᵀ e3 T_i in F1; the wrench is N Y =
+    (Σ Y_i, Σ l_i × Y_i). Platform rolled by θ about x: R_WPᵀ e3 = (0, sin θ, cos θ)."""
+    from ava_drake.systems.allocator import held_wrench
+
+    th = 0.3
+    R_WP = _rot([np.degrees(th), 0.0, 0.0])
+    u, Y = held_wrench(ASM.N, np.array([0.0, 8.0, 4.0]), R_WP)
+    up = np.array([0.0, np.sin(th), np.cos(th)])
+    np.testing.assert_allclose(Y, [0.0 * up, 8.0 * up, 4.0 * up], atol=1e-12)
+    np.testing.assert_allclose(u[:3], 12.0 * up, atol=1e-12)
+    np.testing.assert_allclose(u[3:], np.cross(ASM.l_P[1], 8.0 * up) + np.cross(ASM.l_P[2], 4.0 * up), atol=1e-12)
