@@ -209,18 +209,29 @@ def test_tilt_with_a_large_yaw_error_by_hand():
     assert np.hypot(*sp[:2]) == pytest.approx(6.5 * 2 * math.sin(th / 2), abs=1e-12)
 
 
-def test_opposite_thrust_axes_take_the_full_attitude():
-    """Desired thrust axis almost opposite (roll π − δ, δ = 1e-7, yaw 0.5): the shortest arc is about x by
-    π − δ, its x component cos(δ/2) > 1 − 1e-5, so PX4 uses q_d itself: e = 2 vec(q_d) with
-    q_d = Rz(0.5) Rx(π − δ) = (cos .25 sin δ/2, cos .25 cos δ/2, sin .25 cos δ/2, sin .25 sin δ/2).
-    Without that branch the yaw would be mixed: qd = Rx(π − δ) Rz(−0.2), e ≈ 2 (cos 0.1, sin 0.1, 0)."""
-    d = 1e-7
-    sp = px4_attitude_rate_setpoint(q_rpy(0, 0, 0), q_rpy(math.pi - d, 0, 0.5), G.attitude_p, G.yaw_weight, BIG)
-    c, s = math.cos(0.25), math.sin(0.25)
-    full = G.attitude_p * 2 * np.array([c * math.cos(d / 2), s * math.cos(d / 2), s * math.sin(d / 2)])
-    np.testing.assert_allclose(sp, full, atol=1e-12)  # (12.5959, 3.2163, 1.9e-7) rad/s
-    mixed = G.attitude_p * 2 * np.array([math.cos(0.1), math.sin(0.1), 0.0])
-    assert abs(sp[1] - mixed[1]) > 1.5  # 3.216 against 1.298 rad/s: the branch was taken
+@pytest.mark.parametrize("d", [1e-7, 1e-3], ids=["antiparallel", "near-antiparallel"])
+@pytest.mark.parametrize("axis", ["roll", "pitch"])
+@pytest.mark.parametrize("sign", [1.0, -1.0], ids=["q_d", "minus-q_d"])
+def test_opposite_thrust_axes_take_the_full_attitude(d: float, axis: str, sign: float):
+    """Desired thrust axis (nearly) opposite: q_d = Rx(π − δ) Rz(0.5) or Ry(π − δ) Rz(0.5) (the yaw first, so the
+    desired thrust axis Rx(π − δ) e3 = (0, −sin δ, −cos δ) leans off −e3 along y, resp. x). For δ = 1e-3 the
+    shortest arc is about x (resp. y) by π − δ, that component is cos(δ/2) = 1 − 1.25e-7 > 1 − 1e-5; for δ = 1e-7
+    the axes are antiparallel to rounding and the arc's axis is a pick (ava: e3 × e_x = e_y), again one component
+    is 1. Either way PX4 takes q_d itself: e = 2 vec(canonical(q_d)), half angles c = cos .25, s = sin .25:
+      x: q_d = (c sin δ/2, c cos δ/2, −s cos δ/2, s sin δ/2);  y: q_d = (c sin δ/2, s cos δ/2, c cos δ/2, s sin δ/2).
+    Without the branch the yaw would be mixed: q_mix = Rz(0.5), weighted Rz(0.2), e ≈ 2 (cos .1, −sin .1, 0),
+    resp. 2 (sin .1, cos .1, 0). The setpoint −q_d (same attitude) gives qe with w < 0: the canonical sign is
+    needed. (A yaw applied after the tilt would turn the arc's axis off x and y and PX4's test would not fire.)"""
+    c, s, cd, sd = math.cos(0.25), math.sin(0.25), math.cos(d / 2), math.sin(d / 2)
+    if axis == "roll":
+        tilt, full, mixed = RotationMatrix.MakeXRotation(math.pi - d), [c * cd, -s * cd, s * sd], [1, -math.sin(0.1)]
+    else:
+        tilt, full, mixed = RotationMatrix.MakeYRotation(math.pi - d), [s * cd, c * cd, s * sd], [0, math.sin(0.1)]
+    q_d = tilt.multiply(RotationMatrix.MakeZRotation(0.5)).ToQuaternion().wxyz()
+    sp = px4_attitude_rate_setpoint(q_rpy(0, 0, 0), sign * q_d, G.attitude_p, G.yaw_weight, BIG)
+    np.testing.assert_allclose(sp, G.attitude_p * 2 * np.array(full), atol=1e-12)  # e.g. (12.5959, −3.2163, ~0) rad/s
+    k = mixed[0]  # the other tilt axis: |3.216| against |1.298| rad/s
+    assert abs(sp[k] - 6.5 * 2 * mixed[1]) > 1.5  # the branch was taken
 
 
 def test_inputs_are_normalised():
@@ -343,6 +354,11 @@ def test_rate_loop_integral_limit_saturation_and_anti_windup():
     np.testing.assert_allclose(tau[:2], [3.18, -3.18], atol=0)
     dI = 0.2 * 0.5 * DT * (1 - (0.5 * I_SCALE) ** 2)
     np.testing.assert_allclose(mem[0:2], [0.3 - dI, -0.3 + dI], rtol=1e-12)
+    # saturated in the direction of a small e (0.5 rad/s, below 1): frozen too. u = 0.075 + 0.25 + 0.877 = 1.20
+    _set_memory(ctx, integral=(0.25, -0.25, 0.0), w_prev=(-0.5, 0.5, 0.0), wdot_f=(-400.0, 400.0, 0.0))
+    tau, _, _, mem = _tick(ctl, ctx, w=[-0.5, 0.5, 0.0])
+    np.testing.assert_allclose(tau[:2], [3.18, -3.18], atol=0)
+    np.testing.assert_allclose(mem[0:2], [0.25, -0.25], atol=0)
 
 
 def test_rate_loop_integral_attenuation_for_large_errors():
@@ -371,3 +387,26 @@ def test_thrust_is_clamped_nan_is_t_min_and_a_failed_motor_stops():
     assert thrust[0] == 20.0 and np.all(np.abs(tau) > 0.03)
     tau, thrust, *_ = _tick(ctl, ctx)  # t = 2 dt: failed
     assert thrust[0] == 0.0 and np.all(tau == 0.0)
+
+
+def test_rate_loop_each_axis_follows_its_own_setpoint():
+    """A setpoint with distinct roll, pitch and yaw errors (rpy 0.1, −0.15, 0.3 rad) at rest: each axis's torque
+    is (P_j + FF_j) w_sp_j scale_j, with w_sp read from the ``rate_setpoint`` output port and checked against
+    the reference law. Sub-aircraft index 2 with its own torque scale and thrust limit (the index picks them)."""
+    kff = np.array([0.05, 0.04, 0.03])
+    sub2 = replace(ASM.subs[2], torque_scale=np.array([2.0, 3.0, 0.5]), thrust_max=30.0)
+    asm = replace(ASM, px4=replace(G, rate_ff=kff), subs=(*ASM.subs[:2], sub2))
+    ctl = Px4AttitudeController(asm, 2)
+    assert ctl.index == 2
+    ctx = ctl.CreateDefaultContext()
+    q_sp = q_rpy(0.1, -0.15, 0.3)
+    ctl.GetInputPort("attitude_setpoint").FixValue(ctx, q_sp)
+    ctl.GetInputPort("thrust_setpoint").FixValue(ctx, [35.0])
+    ctl.GetInputPort("sub_state").FixValue(ctx, np.r_[q_rpy(0, 0, 0), 0.0, 0.0, 0.0])
+    ctx.SetDiscreteState(ctl.EvalUniquePeriodicDiscreteUpdate(ctx))
+    w_sp = ctl.GetOutputPort("rate_setpoint").Eval(ctx)
+    np.testing.assert_allclose(w_sp, reference_rate_setpoint(q_rpy(0, 0, 0), q_sp, G.attitude_p, 0.4, G.rate_limit))
+    assert min(abs(w_sp[0] - w_sp[1]), abs(w_sp[1] - w_sp[2]), abs(w_sp[0] - w_sp[2])) > 0.25  # (0.862, −0.789, 0.343)
+    tau = ctl.GetOutputPort("torque").Eval(ctx)
+    np.testing.assert_allclose(tau, (G.rate_p + kff) * w_sp * np.array([2.0, 3.0, 0.5]), rtol=1e-12)
+    assert ctl.GetOutputPort("thrust").Eval(ctx)[0] == 30.0
