@@ -13,6 +13,8 @@ Options: --module NAME (repeatable; names from --list, `systems/tlc` style paths
 args" (replaces the module's default selection; only with one --module), --tree DIR (the checkout to test,
 default this repository), --workers N (parallel mutants, default 1: the machine is shared), --out FILE
 (JSON results, default mutation-results.json in the run's temp directory), --keep (keep the temp copies),
+--all-tests (every mutant runs the whole selection, see LAUNCHER below; slower, but sees what module-scoped
+fixtures compute),
 --timeout-multiplier / --timeout-constant (mutmut's timeout: (test time + constant) * multiplier seconds
 of wall time per mutant).
 
@@ -110,6 +112,7 @@ class ModuleResult:
     module: str
     source: str
     tests: list[str]
+    all_tests: bool = False
     total: int = 0
     killed: int = 0
     timeout: int = 0
@@ -176,44 +179,78 @@ track_dependencies = false
 
 
 def function_lines(source_file: Path) -> dict[str, int]:
-    """Line of each `def` in the file, keyed by mutmut's mangled name (x_func, xǁClassǁmethod)."""
+    """First line (its first decorator, else its `def`) of each function in the file, keyed by mutmut's mangled
+    name (x_func, xǁClassǁmethod); mutmut's diff of a mutant is of that function's text from that line on."""
     lines: dict[str, int] = {}
-    tree = ast.parse(source_file.read_text())
-    for node in tree.body:
+
+    def first_line(node: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+        return min([node.lineno, *(d.lineno for d in node.decorator_list)])
+
+    for node in ast.parse(source_file.read_text()).body:
         if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
-            lines[f"x_{node.name}"] = node.lineno
+            lines[f"x_{node.name}"] = first_line(node)
         elif isinstance(node, ast.ClassDef):
             for item in node.body:
                 if isinstance(item, ast.FunctionDef | ast.AsyncFunctionDef):
-                    lines[f"x\u01c1{node.name}\u01c1{item.name}"] = item.lineno
+                    lines[f"x\u01c1{node.name}\u01c1{item.name}"] = first_line(item)
     return lines
 
 
 def mutant_location(source: str, name: str, diff: str, def_lines: dict[str, int]) -> str:
-    """file:line of the first changed line of a mutant, from the diff of its function."""
-    func = name.rsplit(".", 1)[-1].split("__mutmut_")[0]
-    start = def_lines.get(func)
+    """file:line of the first changed line of a mutant, from the diff of its function's text."""
+    start = def_lines.get(name.rsplit(".", 1)[-1].split("__mutmut_")[0])
     if start is None:
         return f"{source}:?"
-    # The diff is of the function's text, with its `def` renamed; find the def and the first '-' line.
-    orig_line = 0
-    def_at = None
-    in_hunk = False
+    orig_line = None
     for line in diff.splitlines():
         m = re.match(r"@@ -(\d+)", line)
         if m:
             orig_line = int(m.group(1)) - 1
-            in_hunk = True
-            continue
-        if not in_hunk or line.startswith("+"):
-            continue
-        orig_line += 1
-        if def_at is None and re.match(r"\s*(async\s+)?def\s", line[1:]):
-            def_at = orig_line
-        if line.startswith("-"):
-            return f"{source}:{start + orig_line - (def_at or 1)}"
+        elif orig_line is not None and not line.startswith("+"):
+            orig_line += 1
+            if line.startswith("-"):
+                return f"{source}:{start + orig_line - 1}"
     return f"{source}:{start}"
 
+
+# Runs `mutmut run`; with "all" first, every mutant runs the whole selection instead of only the tests that
+# called its function in the clean run. mutmut charges a function to the test during which it ran, so a function
+# called only from a module-scoped fixture is charged to the first test using the fixture, and the later tests
+# that assert on the fixture's result never see its mutants.
+LAUNCHER = """
+import sys
+from collections import defaultdict
+
+import mutmut.__main__ as mm
+from mutmut.state import state
+
+if sys.argv.pop(1) == "all":
+
+    class _EveryTest(defaultdict):
+        def __init__(self, keys, tests):
+            super().__init__(set)
+            self.every = tests
+            for k in keys:
+                self[k] = set(tests)
+
+        def get(self, key, default=None):
+            return set(self.every)
+
+        def __missing__(self, key):
+            return set(self.every)
+
+    _collect = mm.collect_or_load_stats
+
+    def _collect_then_widen(*args, **kwargs):
+        _collect(*args, **kwargs)
+        st = state()
+        keys = list(st.tests_by_mangled_function_name)
+        st.tests_by_mangled_function_name = _EveryTest(keys, set(st.duration_by_test))
+
+    mm.collect_or_load_stats = _collect_then_widen
+sys.argv[0] = "mutmut"
+mm.cli()
+"""
 
 DIFF_DUMPER = """
 import json, sys
@@ -237,10 +274,11 @@ def run_module(
     keep: bool,
     timeout_multiplier: float,
     timeout_constant: float,
+    all_tests: bool = False,
 ) -> ModuleResult:
     source, default_tests = MODULES[name]
     tests = tests or default_tests
-    result = ModuleResult(module=name, source=source, tests=tests)
+    result = ModuleResult(module=name, source=source, tests=tests, all_tests=all_tests)
     workdir = base / name
     copy = workdir / "tree"
     t0 = time.monotonic()
@@ -259,7 +297,7 @@ def run_module(
         print(f"[{name}] mutmut run in {copy} (log {log}); tests: {shlex.join(tests)}", flush=True)
         with log.open("w") as fh:
             proc = subprocess.run(
-                [sys.executable, "-m", "mutmut", "run", "--max-children", str(workers)],
+                [sys.executable, "-c", LAUNCHER, "all" if all_tests else "own", "run", "--max-children", str(workers)],
                 cwd=copy,
                 env=env,
                 stdout=fh,
@@ -342,6 +380,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", action="store_true", help="keep the temp copies (to inspect with mutmut show)")
     ap.add_argument("--timeout-multiplier", type=float, default=5.0)
     ap.add_argument("--timeout-constant", type=float, default=5.0)
+    ap.add_argument(
+        "--all-tests",
+        action="store_true",
+        help="every mutant runs the whole selection, not only the tests that called its function (slower)",
+    )
     ap.add_argument("--list", action="store_true", help="list the modules and their test selections")
     args = ap.parse_args(argv)
 
