@@ -83,6 +83,25 @@ def test_error_state_jacobians_match_finite_differences():
     np.testing.assert_allclose(B[k], Bfd, atol=1e-8)
 
 
+def test_error_state_jacobians_have_the_hand_derived_sparsity():
+    """The QP's fixed pattern is the model's structural sparsity (``A_mask``, ``B_mask``). By hand, from the
+    step: δp⁺ depends on δp and δv only through p + h v (diagonal blocks), δv⁺ not on δp, δθ⁺ on neither, and
+    δw⁺ only on δw (the rates' midpoint rule never sees R or p); δF enters only δp⁺ and δv⁺; δτ enters all.
+    Every numerical non-zero of A_k, B_k at a random state lies inside the pattern."""
+    m = PayloadModel(ASM, 1 / 32, 3)
+    D, F, Z = np.eye(3, dtype=bool), np.ones((3, 3), bool), np.zeros((3, 3), bool)
+    A_hand = np.block([[D, D, F, F], [Z, D, F, F], [Z, Z, F, F], [Z, Z, Z, F]])
+    B_hand = np.block([[F, F], [F, F], [Z, F], [Z, F]])
+    assert m.A_mask.dtype == bool and m.B_mask.dtype == bool
+    np.testing.assert_array_equal(m.A_mask, A_hand)
+    np.testing.assert_array_equal(m.B_mask, B_hand)
+    rng = np.random.default_rng(1)
+    x0 = m.pack(rng.normal(size=3), rng.normal(size=3), rpy_to_rotmat(rng.normal(size=3)), rng.normal(size=3))
+    _, A, B = m.linearize(x0, rng.normal(size=(3, 6)) + [0, 0, 61, 0, 0, 0])
+    assert np.abs(A[:, ~A_hand]).max() == 0.0 and np.abs(B[:, ~B_hand]).max() == 0.0
+    assert np.abs(A[:, A_hand]).min() > 0.0 and np.abs(B[:, B_hand]).min() > 0.0  # the pattern is not padded
+
+
 def test_bad_mpc_config_is_named():
     with pytest.raises(MpcConfigError, match=r"field 'horizon' = 1\.5: must be a whole number of steps >= 2"):
         load_mpc_config({**_cfg(), "horizon": 1.5})
