@@ -122,6 +122,7 @@ class ModuleResult:
     score: float = 0.0
     wall_s: float = 0.0
     error: str = ""
+    note: str = ""
     survivors: list[Survivor] = field(default_factory=list)
 
 
@@ -310,6 +311,10 @@ def run_module(
             return result
         codes: dict[str, int | None] = json.loads(meta_path.read_text())["exit_code_by_key"]
         statuses = {k: STATUS_BY_EXIT_CODE.get(v, "suspicious") for k, v in codes.items()}
+        uncovered = "could not find any test case for any mutant" in log.read_text()
+        if uncovered:  # mutmut stops before running any mutant: the selection calls no function of the module
+            statuses = {k: "no tests" for k in statuses}
+            result.note = "no selected test calls any function of the module: every mutant survives"
         result.total = len(statuses)
         result.killed = sum(s in DETECTED - {"timeout"} for s in statuses.values())
         result.timeout = sum(s == "timeout" for s in statuses.values())
@@ -317,7 +322,7 @@ def run_module(
         result.no_tests = sum(s == "no tests" for s in statuses.values())
         result.other = result.total - result.killed - result.timeout - result.survived - result.no_tests
         result.score = (result.killed + result.timeout) / result.total if result.total else 0.0
-        if proc.returncode != 0:
+        if proc.returncode != 0 and not uncovered:
             result.error = f"mutmut exited {proc.returncode} (see {log})"
         undetected = sorted((k for k, s in statuses.items() if s not in DETECTED), key=mutant_sort_key)
         if undetected:
@@ -349,6 +354,8 @@ def print_result(r: ModuleResult) -> None:
     print(f"\n=== {r.module} ({r.source}) — tests: {shlex.join(r.tests)}")
     if r.error:
         print(f"    ERROR: {r.error}")
+    if r.note:
+        print(f"    note: {r.note}")
     if r.total:
         print(
             f"    score {r.killed + r.timeout}/{r.total} = {100 * r.score:.1f} %  (killed {r.killed}, timeout "
