@@ -413,7 +413,17 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or base / "mutation-results.json"
     results: list[ModuleResult] = []
     for name in names:  # one after another: each run already uses --workers processes
-        r = run_module(name, tree, tests, args.workers, base, args.keep, args.timeout_multiplier, args.timeout_constant)
+        r = run_module(
+            name,
+            tree,
+            tests,
+            args.workers,
+            base,
+            args.keep,
+            args.timeout_multiplier,
+            args.timeout_constant,
+            all_tests=args.all_tests,
+        )
         results.append(r)
         print_result(r)
         out.write_text(json.dumps({"tree": str(tree), "results": [asdict(x) for x in results]}, indent=1))
