@@ -5,6 +5,7 @@ each other. The one home of these tests (the kernels once had a second copy in `
 from __future__ import annotations
 
 import math
+import warnings
 
 import casadi as ca
 import numpy as np
@@ -149,6 +150,12 @@ def test_rotmat_to_quat_matches_drake_in_every_branch():
     np.testing.assert_allclose(rotmat_to_quat(np.diag([1.0, -1, -1])), [0, 1.0, 0, 0], atol=1e-15)
     np.testing.assert_allclose(rotmat_to_quat(np.diag([-1.0, 1, -1])), [0, 0, 1.0, 0], atol=1e-15)
     np.testing.assert_allclose(rotmat_to_quat(np.diag([-1.0, -1, 1])), [0, 0, 0, 1.0], atol=1e-15)
+    # a matrix that drifted off SO(3) by a scale (1.01 R) still gives a unit quaternion near R's: Shepperd's
+    # raw (w, x, y, z) has norm ≈ sqrt(1.01) there, so the final renormalisation is what makes it unit
+    for q in _quats(40):
+        got = rotmat_to_quat(1.01 * quat_to_rotmat(q))
+        assert abs(np.linalg.norm(got) - 1) < 1e-15 and got[0] >= 0
+        np.testing.assert_allclose(quat_to_rotmat(got), quat_to_rotmat(q), atol=2e-2)
 
 
 def test_quaternion_normalisation_and_its_errors():
@@ -161,12 +168,19 @@ def test_quaternion_normalisation_and_its_errors():
             quat_to_rotmat(bad)
         with pytest.raises(ValueError, match="cannot be normalised"):
             quat_normalize(bad)
+    # the message reports the norm, |(3, 0, 0, 4)·1e-13| = 5e-13
+    with pytest.raises(ValueError, match=r"\(norm 5(\.0+\d?)?e-13\)"):
+        quat_to_rotmat(np.array([3e-13, 0, 0, 4e-13]))
+    with pytest.raises(ValueError, match=r"\(norm 5(\.0+\d?)?e-13\)"):
+        quat_normalize(np.array([3e-13, 0, 0, 4e-13]))
     # just above the thresholds: still normalised (|q| = 2e-12 > 1e-12)
     np.testing.assert_allclose(quat_to_rotmat(np.array([2e-12, 0, 0, 0])), np.eye(3), atol=1e-15)
     np.testing.assert_allclose(quat_normalize(np.array([0, 2e-12, 0, 0])), [0, 1.0, 0, 0], atol=1e-15)
     assert as_floats((1, 2.5, np.float32(3))) == [1.0, 2.5, 3.0]
     assert all(type(v) is float for v in as_floats(np.array([1.0, 2.0, 3.0])))
     np.testing.assert_array_equal(hat([1.0, 2.0, 3.0]), [[0, -3.0, 2.0], [3.0, 0, -1.0], [-2.0, 1.0, 0]])
+    v = vee(np.array([[0, -3, 2], [3, 0, -1], [-2, 1, 0]]))  # an integer matrix in, floats out
+    assert v.dtype == np.float64 and v.tolist() == [1.0, 2.0, 3.0]
 
 
 def test_rpy_conversions_match_drake():
@@ -193,7 +207,8 @@ def test_shortest_arc_and_antiparallel():
         assert rotation_angle(R) == pytest.approx(ang, abs=1e-12)
         np.testing.assert_allclose(_log(R), ang * np.cross(a, b) / np.linalg.norm(np.cross(a, b)), atol=1e-12)
     # antiparallel: a rotation by pi about an axis orthogonal to a (both fallback axes: a × e_x, then a × e_y)
-    for a in (np.array([0, 0, 1.0]), np.array([2.0, 0, 0]), np.array([-1.0, 1e-8, 0]), rng.normal(size=3)):
+    near_x = np.array([1.0, 1e-7, 3e-7])  # a × e_x has norm 3.2e-7 < 1e-6: the a × e_y fallback, with a_z ≠ 0
+    for a in (np.array([0, 0, 1.0]), np.array([2.0, 0, 0]), np.array([-1.0, 1e-8, 0]), near_x, rng.normal(size=3)):
         q = quat_from_two_vectors(a, -3.0 * a)
         R = quat_to_rotmat(q)
         np.testing.assert_allclose(R @ a, -a, atol=1e-12)
@@ -250,6 +265,9 @@ def test_so3_log_matches_pydrake_in_every_branch():
         assert abs(abs(phi @ u) - math.pi) < 1e-7
     np.testing.assert_allclose(so3_log(np.diag([1.0, -1, -1])), [math.pi, 0, 0], atol=1e-15)
     np.testing.assert_allclose(so3_log(np.diag([-1.0, -1, 1])), [0, 0, math.pi], atol=1e-15)
+    # a trace a rounding outside [-1, 3] is clamped, not a math domain error
+    np.testing.assert_allclose(so3_log(np.eye(3) * (1 + 1e-12)), 0, atol=0)
+    np.testing.assert_allclose(so3_log(np.diag([-1.0, -1, 1]) * (1 + 1e-12)), [0, 0, math.pi], atol=1e-15)
     # batch: the same rows; and an empty batch
     Rs = np.array([_exp(th * u) for th, u in zip(angles, axes, strict=False)])
     np.testing.assert_allclose(so3_log_batch(Rs), np.array([so3_log(R) for R in Rs]), atol=0)
@@ -271,10 +289,17 @@ def test_so3_right_jacobian_inv_is_the_derivative_of_log():
     # at |φ| = pi by hand: P = pi ê, P² = pi² (e eᵀ - I), coefficient 1/pi², so J = (pi/2) ê + e eᵀ
     e = np.array([0, 0, 1.0])
     np.testing.assert_allclose(so3_right_jacobian_inv(math.pi * e), 0.5 * math.pi * hat(e) + np.outer(e, e), atol=1e-15)
+    # below |φ| = 1e-5 the coefficient is the series 1/θ² − (1 + cos θ)/(2θ sin θ) = 1/12 + θ²/720 + …
+    # (expand cos and sin to θ⁴): read it off J − I − P/2 = c P², whose entries are ~θ² = 1e-10
+    small = np.array([4e-6, -5e-6, 6e-6])
+    P = hat(small)
+    for J in (so3_right_jacobian_inv(small), so3_right_jacobian_inv_batch(small[None])[0]):
+        np.testing.assert_allclose(J - np.eye(3) - 0.5 * P, P @ P / 12, rtol=1e-4, atol=0)
     batch = np.array([*phis, math.pi * e, np.array([3e-6, 0, 0])])  # every branch
-    np.testing.assert_allclose(
-        so3_right_jacobian_inv_batch(batch), np.array([so3_right_jacobian_inv(p) for p in batch]), atol=1e-15
-    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no division by zero for φ = 0 (the series rows are masked)
+        Jb = so3_right_jacobian_inv_batch(batch)
+    np.testing.assert_allclose(Jb, np.array([so3_right_jacobian_inv(p) for p in batch]), atol=1e-15)
 
 
 def test_casadi_hat_and_cayley():
