@@ -643,3 +643,82 @@ def test_round_trips_are_fast():
     rate = n / (time.perf_counter() - t0)
     print(f"Swarmlink encode+decode: {rate:,.0f} round trips/s")
     assert rate > 5000
+
+
+# --------------------------------------------------------------------- the per-assembly DBC, message by message
+
+CENTRAL_TO_NODE = (MsgType.ARM_MODE, MsgType.ATT_SETPOINT)
+
+
+def test_dbc_for_assembly_names_every_sender_receiver_and_comment():
+    """What a CAN tool shows: one node per quadrotor (N1..N3, described by name, ID and thrust_max) after CENTRAL;
+    each per-node copy sent by whoever the direction table says (central -> node: CENTRAL; telemetry and a
+    quadrotor's heartbeat: that quadrotor) and received by the other end; the central's heartbeat received by
+    every quadrotor; each comment the template's, prefixed with whose frame it is; the template's version."""
+    db = cantools.database.load_string(dbc_for_assembly(ASM), database_format="dbc")
+    assert db.version == TEMPLATE.version == "swarmlink 1.0"
+    assert [(n.name, n.comment) for n in db.nodes] == [
+        ("CENTRAL", "the central computer (node 0)"),
+        ("N1", "quadrotor 'sub1', node 1, thrust_max 40 N"),
+        ("N2", "quadrotor 'sub2', node 2, thrust_max 40 N"),
+        ("N3", "quadrotor 'sub3', node 3, thrust_max 40 N"),
+    ]
+    for s in ASM.subs:
+        n = s.node_id
+        for t in MsgType:
+            m = db.get_message_by_name(f"{t.name}_N{n}")
+            template = TEMPLATE.get_message_by_name(t.name)
+            assert m.frame_id == frame_id(t, n)
+            down = t in CENTRAL_TO_NODE
+            assert m.senders == (["CENTRAL"] if down else [f"N{n}"]), m.name
+            assert {tuple(sig.receivers) for sig in m.signals} == {(f"N{n}",) if down else ("CENTRAL",)}, m.name
+            assert m.comment == f"Node {n} ({s.name}). {template.comment}"
+            assert [sig.name for sig in m.signals] == [sig.name for sig in template.signals]
+    hb = db.get_message_by_name("HEARTBEAT_CENTRAL")
+    assert hb.frame_id == 0x100A0100 and hb.senders == ["CENTRAL"]
+    assert {tuple(sig.receivers) for sig in hb.signals} == {("N1", "N2", "N3")}
+    assert hb.comment == f"The central computer. {TEMPLATE.get_message_by_name('HEARTBEAT').comment}"
+    # the template itself is left as it was (the copies are deep)
+    assert all(
+        sig.receivers in (["QUAD"], ["CENTRAL"], ["QUAD", "CENTRAL"]) for m in TEMPLATE.messages for sig in m.signals
+    )
+
+
+def test_counter_tracker_edges():
+    """The smallest modulus, 2: half = 1, so only the other value is new. Non-integers are refused; resetting one
+    key (or one never seen) leaves the others; every repeat is counted."""
+    two = CounterTracker(2)
+    assert two.accept("k", 0) and two.accept("k", 1) and two.accept("k", 0) and not two.accept("k", 0)
+    for bad in (1, 0, 2.5, 16.0, True, "16"):
+        with pytest.raises(ValueError, match=f"^modulus = {re.escape(repr(bad))}: must be an integer >= 2$"):
+            CounterTracker(bad)  # type: ignore[arg-type]
+    c = CounterTracker(16)
+    assert c.accept("a", 3) and c.accept("b", 5)
+    assert not c.accept("a", 3) and not c.accept("a", 3) and c.repeated == 2
+    c.reset("a")
+    c.reset("never seen")  # no error
+    assert c.last("a") is None and c.last("b") == 5
+    with pytest.raises(OutOfRangeError, match=r"^counter = 16 is outside \[0, 15\]$"):
+        c.accept("a", 16)
+    with pytest.raises(OutOfRangeError, match=r"^counter = -1 is outside \[0, 15\]$"):
+        c.accept("a", -1)
+
+
+def test_reject_counter_repr_sorts_the_reasons():
+    r = RejectCounter()
+    for e in (UnknownFrameError("a"), BadLengthError("b"), UnknownFrameError("c")):
+        r.add(e)
+    assert repr(r) == "RejectCounter(total=3, by_reason={'BadLengthError': 1, 'UnknownFrameError': 2})"
+    assert r.last_error is not None and str(r.last_error) == "c"
+
+
+def test_encoder_errors_name_their_message():
+    for call, name in (
+        (lambda: ANY.encode_arm(9, 1, 0), "ARM_MODE"),
+        (lambda: ANY.encode_setpoint(9, np.eye(3), 1.0, 0), "ATT_SETPOINT"),
+        (lambda: ANY.encode_att_telem(9, np.eye(3), 1.0, 0), "ATT_TELEM"),
+        (lambda: ANY.encode_rate_telem(9, [0, 0, 0], 0, 0), "RATE_TELEM"),
+        (lambda: ANY.encode_heartbeat(9, 0, 0, 0), "HEARTBEAT"),
+    ):
+        with pytest.raises(ForeignNodeError, match=f"^{name}: node_id = 9 is not in assembly 'prototype'"):
+            call()
