@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -281,9 +282,16 @@ def _check_out(path: Path | None, suffix: str, what: str) -> None:
         return
     if path.suffix.lower() != suffix:
         raise AvaInputError(f"--{what} '{path}' must end in {suffix}")
-    parent = path.parent if str(path.parent) else Path(".")
-    if parent.exists() and not parent.is_dir():
-        raise AvaInputError(f"--{what} '{path}': '{parent}' is not a directory")
+    # Checked before the run, so that a long simulation is never lost to an unwritable output path.
+    if path.is_dir():
+        raise AvaInputError(f"cannot write '{path}': Is a directory (--{what} needs a file name)")
+    ancestor = path.parent if str(path.parent) else Path(".")
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise AvaInputError(f"cannot write '{path}': Not a directory ('{ancestor}' is a file)")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise AvaInputError(f"cannot write '{path}': Permission denied (in '{ancestor}')")
 
 
 def _fmt_summary(s: dict) -> str:

@@ -153,8 +153,23 @@ class _Monitor:
         return EventStatus.Succeeded()
 
 
+def _require_finite(t: np.ndarray, x: np.ndarray, what: str) -> None:
+    bad = ~np.isfinite(x)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise AvaInputError(
+            f"{what} has {int(bad.sum())} non-finite samples, the first at t = {float(t[k]):.4g} s: "
+            "metrics of such a log would be meaningless; a run that diverges stops with an ExitStatus "
+            "before its state turns NaN, so check where this log came from"
+        )
+
+
 def settling_time(t: np.ndarray, err: np.ndarray, bound: float) -> float:
-    """First time after which ``err`` stays below ``bound`` to the end (inf if never)."""
+    """First time after which ``err`` stays below ``bound`` to the end (inf if never).
+
+    Raises :class:`AvaInputError` if ``err`` has a non-finite sample: nothing is known after it.
+    """
+    _require_finite(t, err, "the error passed to settling_time")
     above = np.nonzero(err >= bound)[0]
     if above.size == 0:
         return float(t[0])
@@ -171,6 +186,8 @@ def summarize(log: dict[str, np.ndarray], assembly: Any = None, failures: Any = 
     vehicle's zero command or limp tilt is not a limit the allocator broke.
     """
     e_p, e_R = tracking_errors(log)
+    _require_finite(log["t"], e_p, "the position error (log keys p0, p0_ref)")
+    _require_finite(log["t"], e_R, "the attitude error (log keys R0, R0_ref)")
     K = len(log["t"])
     k0 = int(math.floor(0.8 * K))
 

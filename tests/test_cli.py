@@ -364,7 +364,8 @@ def test_unwritable_log_is_one_line_naming_the_path_exit_2(ava, tmp_path):
     _assert_one_line_error(proc, f"cannot write '{tmp_path / 'taken.npz'}'", "Is a directory")
     _write(tmp_path, "file", "")
     proc = ava(["sim", "--duration", "0.05", "--log", str(tmp_path / "file" / "sub" / "x.npz"), "--quiet"])
-    _assert_one_line_error(proc, f"cannot write '{tmp_path / 'file' / 'sub'}'", "Not a directory")
+    _assert_one_line_error(proc, f"cannot write '{tmp_path / 'file' / 'sub' / 'x.npz'}'", "Not a directory")
+    assert proc.stdout == ""  # refused before the run: no simulation is lost to the bad path
 
 
 @pytest.mark.slow

@@ -101,7 +101,6 @@ def test_an_error_equal_to_the_bound_is_not_settled():
     assert settling_time(t, err, 0.1) == pytest.approx(0.4, abs=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason="settling_time treats a NaN sample as settled (NaN >= b is False): issue 11")
 def test_nan_in_the_error_is_a_clear_error_not_a_silent_settling():
     t = np.arange(10) * 0.1
     err = np.full(10, 1.0)
@@ -237,7 +236,6 @@ def test_without_an_assembly_no_limit_counts_and_the_max_tilt_over_all():
     assert s["max_tilt_deg"] == pytest.approx(89.0, rel=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason="summarize returns NaN metrics for a log with a NaN sample: issue 11")
 def test_nan_in_a_log_is_a_clear_error_not_a_silent_nan():
     K = 50
     t = np.arange(K) * 0.01
