@@ -514,3 +514,68 @@ def test_held_wrench_by_hand():
     np.testing.assert_allclose(Y, [0.0 * up, 8.0 * up, 4.0 * up], atol=1e-12)
     np.testing.assert_allclose(u[:3], 12.0 * up, atol=1e-12)
     np.testing.assert_allclose(u[3:], np.cross(ASM.l_P[1], 8.0 * up) + np.cross(ASM.l_P[2], 4.0 * up), atol=1e-12)
+
+
+def test_bounded_counts_solves_statuses_and_fallbacks():
+    ok = BoundedAllocator(ASM)
+    W = ASM.m_t * ASM.gravity
+    for k in range(3):
+        ok.allocate_vectors(np.array([0.5 * k, 0.0, W, 0.0, 0.0, 0.0]))
+    assert ok.solves == 3 and ok.statuses == {"solved": 3} and ok.fallbacks == 0
+    bad = BoundedAllocator(ASM, max_iter=1)
+    for _ in range(2):
+        bad.allocate_vectors(np.array([20.0, -10, 61.2, 2, -1, 1.5]))
+    assert bad.solves == 2 and bad.fallbacks == 2
+    assert sum(bad.statuses.values()) == 2 and "solved" not in bad.statuses
+
+
+def test_bounded_hover_is_the_even_split_and_saturated_magnitudes_are_clipped_exactly():
+    """Cold start, hover: the ε‖Y‖² term picks the minimum-norm member of the null space, the even vertical split
+    m_t g / 3 = 20.4048 N (measured within 3.4e-6 N). Infeasible wrenches through the ports: 125 N up asks more
+    than 3 × 40 N (OSQP returns 40.00003 N, the command is clipped to exactly 40 N); a 20 N·m roll torque drives
+    one vehicle to T_min (0.9999975 N from OSQP, exactly 1 N commanded). A lateral 95 N stays inside the
+    polytope inscribed in the 55 - 2 deg cone (measured 48.97 deg; with the margin added instead: 53.13 deg)."""
+    W = ASM.m_t * ASM.gravity
+    alloc = BoundedAllocator(ASM)
+    Y = alloc.allocate_vectors(np.array([0.0, 0.0, W, 0.0, 0.0, 0.0]))
+    np.testing.assert_allclose(Y, np.tile([0.0, 0.0, W / 3], (3, 1)), atol=1e-4)
+    Y = BoundedAllocator(ASM).allocate_vectors(np.array([95.0, 0, 61.2, 0, 0, 0]))
+    assert np.degrees(tilt_from_normal(Y)).max() < 51.0
+    ctx = alloc.CreateDefaultContext()
+    alloc.GetInputPort("payload_state").FixValue(ctx, np.r_[0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, np.zeros(6)])
+    alloc.GetInputPort("wrench_command").FixValue(ctx, [0.0, 0.0, 125.0, 0.0, 0.0, 0.0])
+    T = alloc.GetOutputPort("thrust_command").Eval(ctx)
+    assert T.max() == 40.0 and np.all(T > 39.9)
+    alloc.GetInputPort("wrench_command").FixValue(ctx, [0.0, 0.0, 61.2, 20.0, 0.0, 0.0])
+    T = alloc.GetOutputPort("thrust_command").Eval(ctx)
+    assert T.min() == 1.0 and T.max() <= 40.0
+
+
+def test_pinv_cache_keeps_one_inverse_per_availability():
+    """Two different losses on one allocator: each gets its own N⁺ (the cache is keyed on the mask)."""
+    from ava_drake.systems.allocator import PseudoInverseAllocator
+
+    asm, _, _, x, u = _held_case()
+    alloc = PseudoInverseAllocator(asm)
+    for lost in (1, 0, 3, 1):
+        avail = np.where(np.arange(4) == lost, 0.0, 1.0)
+        _, _, Y = alloc.allocate(u, np.eye(3), avail)
+        np.testing.assert_allclose(Y[lost], 0.0, atol=1e-12)
+        np.testing.assert_allclose(asm.N @ Y.ravel(), u, atol=1e-9)
+
+
+def test_apply_held_overrides_only_the_holding_nodes():
+    """apply_held, in place: a node holding any positive thrust (0.5 N here) gets T = held, Y = Y_held and the
+    level setpoint at payload yaw + heading; the others are untouched."""
+    from ava_drake.systems.allocator import apply_held
+
+    R_WP = _rot([0.0, 0.0, 40.0])
+    T, q, Y = np.array([5.0, 6.0, 7.0]), np.tile([1.0, 0.0, 0.0, 0.0], (3, 1)), np.ones((3, 3))
+    held = np.array([0.0, 0.5, 0.0])
+    Y_held = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.5], [0.0, 0.0, 0.0]])
+    apply_held(T, q, Y, held, Y_held, R_WP, np.radians([0.0, 20.0, 0.0]))
+    np.testing.assert_array_equal(T, [5.0, 0.5, 7.0])
+    np.testing.assert_array_equal(Y, [[1.0, 1.0, 1.0], [0.0, 0.0, 0.5], [1.0, 1.0, 1.0]])
+    yaw = np.radians(60.0)
+    np.testing.assert_allclose(q[1] * np.sign(q[1][0]), [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)], atol=1e-12)
+    np.testing.assert_array_equal(q[[0, 2]], [[1.0, 0.0, 0.0, 0.0]] * 2)
