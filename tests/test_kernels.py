@@ -92,12 +92,13 @@ def test_disturbance_seed_and_bounds_shape_the_signals():
         ctx.SetTime(t)
         np.testing.assert_array_equal(a.GetOutputPort("disturbance_wrench").Eval(ctx), a.wrench(t))
         np.testing.assert_array_equal(a.GetOutputPort("sub_disturbance").Eval(ctx), a.sub(t))
-    # a zero bound is a zero signal, the others unchanged in size
+    # a zero bound is a zero signal; the force, drawn first from the same seed, is a's force exactly
     z = DisturbanceSource(DisturbanceSpec(force_bound=3.0, torque_bound=0.0, sub_bound=0.0, seed=9), 2)
     assert not DisturbanceSpec().active and z.spec.active
-    np.testing.assert_array_equal(z.wrench(1.0)[3:], 0.0)
-    np.testing.assert_array_equal(z.sub(1.0), 0.0)
-    assert 0.5 * 3.0 - 1.5 <= np.linalg.norm(z.wrench(1.0)[:3]) <= 3.0
+    for t in (1.0, 7.3):
+        np.testing.assert_array_equal(z.wrench(t)[3:], 0.0)
+        np.testing.assert_array_equal(z.sub(t), 0.0)
+        np.testing.assert_array_equal(z.wrench(t)[:3], a.wrench(t)[:3])
 
 
 def test_plant_applies_each_disturbance_as_eqs_1_and_3_say():
