@@ -722,3 +722,152 @@ def test_encoder_errors_name_their_message():
     ):
         with pytest.raises(ForeignNodeError, match=f"^{name}: node_id = 9 is not in assembly 'prototype'"):
             call()
+
+
+def test_codec_names_what_is_wrong_with_a_dbc(tmp_path):
+    """The template with ARM_MODE moved to another frame ID (every reference to it), or with ATT_SETPOINT
+    renamed: the codec says which frame and what it found."""
+    text = DBC_PATH.read_text()
+    arm, sp = str(frame_id(MsgType.ARM_MODE, 0) | 0x80000000), str(frame_id(MsgType.ATT_SETPOINT, 0) | 0x80000000)
+    assert (arm, sp) == ("2164916736", "2181697536")  # the DBC writes extended IDs with bit 31 set
+    moved = tmp_path / "moved.dbc"
+    moved.write_text(text.replace(arm, str(int(arm) + 5)))
+    with pytest.raises(
+        ProtocolError, match=rf"^{re.escape(str(moved))}: no message with frame ID 0x010A0200 \(ARM_MODE\)$"
+    ):
+        Codec(ASM, dbc_path=moved)
+    renamed = tmp_path / "renamed.dbc"
+    renamed.write_text(text.replace(f"BO_ {sp} ATT_SETPOINT:", f"BO_ {sp} ATT_SP:"))
+    with pytest.raises(
+        ProtocolError,
+        match=rf"^{re.escape(str(renamed))}: frame 0x020A1000 must be the 8-byte extended message ATT_SETPOINT, "
+        r"found ATT_SP \(8 bytes, extended=True\)$",
+    ):
+        Codec(ASM, dbc_path=renamed)
+    assert Codec(ASM).node_ids == (1, 2, 3) and Codec(ASM).dbc_path == DBC_PATH
+
+
+# --------------------------------------------------------------------- a codec built in the test; limits, messages
+# (the module's codecs are built at import; these checks run on one made here, so a change to Codec.__init__ shows)
+
+
+def _attitude_frame(node: int, roll_raw: int, pitch_raw: int = 0, yaw_raw: int = 0) -> can.Message:
+    """An ATT_TELEM frame with hand-packed little-endian i16 angles (1e-4 rad), thrust 0, counter 0."""
+    data = b"".join(v.to_bytes(2, "little", signed=True) for v in (roll_raw, pitch_raw, yaw_raw)) + bytes(2)
+    return can.Message(arbitration_id=frame_id(MsgType.ATT_TELEM, node), data=data)
+
+
+def test_a_fresh_codec_takes_its_ranges_from_the_dbc_to_the_quantum():
+    """Roll is [-3.1416, 3.1416] rad in the DBC: raw +-31416 decodes, raw +-31417 (one 1e-4 quantum out) does not.
+    The reserved ARM_MODE bits have no range in the DBC and must be 0."""
+    codec = Codec(ASM, role="central")
+    assert codec.role == "central" and Codec(ASM, role="node").role == "node"
+    for raw_roll in (31416, -31416):
+        d = codec.decode(_attitude_frame(1, raw_roll))
+        assert isinstance(d, AttTelem)
+        # roll about the body x axis by 3.1416 rad (FRD) is, in ENU/FLU, the same angle about FLU x
+        assert rotation_angle(d.R_WB.T @ rpy_ned_frd_to_enu_flu((raw_roll * 1e-4, 0.0, 0.0))) < 1e-12
+    for raw_roll in (31417, -31417):
+        with pytest.raises(OutOfRangeError, match=rf"roll = {re.escape(repr(raw_roll * 1e-4))}.*outside \[-3\.1416"):
+            codec.decode(_attitude_frame(1, raw_roll))
+    arm = Codec(ASM).encode_arm(2, Mode.OFFBOARD, 200)
+    assert bytes(arm.data) == bytes([2, 200, 0, 0, 0, 0, 0, 0])
+    assert (NODE.decode(arm).mode, NODE.decode(arm).counter) == (Mode.OFFBOARD, 200)
+    hb = Codec(ASM).encode_heartbeat(3, 7, Health.WARNING, Mode.HOLD)  # vendor_status defaults to 0
+    assert bytes(hb.data) == bytes([7, 0, 0, 0, 1, 3, 0, 0])
+    bad = bytearray(Codec(ASM).encode_rate_telem(1, [0, 0, 0], 0, 0).data)
+    bad[6] = 4
+    with pytest.raises(OutOfRangeError, match="health = 4 decoded"):
+        Codec(ASM).decode(can.Message(arbitration_id=frame_id(MsgType.RATE_TELEM, 1), data=bytes(bad)))
+
+
+def test_ned_yaw_of_exactly_pi_goes_on_the_wire_as_minus_pi():
+    """FLU facing South (forward (0, -1, 0), left = East, up): NED yaw 180 deg exactly; the wire's range is
+    [-pi, pi), so it is sent as -pi: raw -31416."""
+    R = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    assert enu_flu_to_rpy_ned_frd(R)[2] == math.pi
+    assert raw(ANY.encode_setpoint(1, R, 1.0, 0))["yaw"] == -31416
+
+
+def test_frame_id_and_split_refuse_non_integers_and_take_zero():
+    for bad in (True, 1.0, "1"):
+        with pytest.raises(OutOfRangeError, match=rf"^node_id = {re.escape(repr(bad))} is outside 0\.\.127$"):
+            frame_id(MsgType.ATT_TELEM, bad)  # type: ignore[arg-type]
+        with pytest.raises(UnknownFrameError, match=rf"^arbitration ID {re.escape(repr(bad))} is not a 29-bit ID$"):
+            split_frame_id(bad)  # type: ignore[arg-type]
+    with pytest.raises(UnknownFrameError, match=r"^message type 4660 is not a Swarmlink MsgType$"):
+        frame_id(0x1234, 1)  # type: ignore[arg-type]
+    assert split_frame_id(0) == (0, 0, 0) and frame_id(MsgType.HEARTBEAT, 0) == (16 << 24) | (0x0A01 << 8)
+
+
+def test_rotation_checks_each_orthonormality_condition():
+    """Six matrices, each breaking exactly one of |c_i| = 1 (i = 0, 1, 2) or c_i . c_j = 0 by about 1e-3 (the
+    tolerance is 1e-5); and reflections, including one whose first cofactor is 0 (x <-> y)."""
+    eps = 1e-3
+    broken = []
+    for i in range(3):  # a column 0.1 % too long
+        m = np.eye(3)
+        m[i, i] = 1.0 + eps
+        broken.append(m)
+    for i, j in ((0, 1), (0, 2), (1, 2)):  # column j tilted towards column i, still unit length
+        m = np.eye(3)
+        m[i, j], m[j, j] = math.sin(eps), math.cos(eps)
+        broken.append(m)
+    for m in broken:
+        with pytest.raises(OutOfRangeError, match=r"^ATT_TELEM: R_WB is not a rotation matrix \(max \|R\^T R - I\|"):
+            ANY.encode_att_telem(1, m, 1.0, 0)
+    swap = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    for m in (swap, np.diag([1.0, 1.0, -1.0])):
+        with pytest.raises(OutOfRangeError, match=r"\(determinant -1: a reflection\)$"):
+            ANY.encode_att_telem(1, m, 1.0, 0)
+    with pytest.raises(OutOfRangeError, match=r"^ATT_SETPOINT: R_WB_d is not a 3x3 matrix of numbers$"):
+        ANY.encode_setpoint(1, [["a"] * 3] * 3, 1.0, 0)
+    # numbers given as text are numbers (as float() takes them)
+    text = [[str(v) for v in row] for row in np.eye(3)]
+    assert bytes(ANY.encode_setpoint(1, text, 1.0, 0).data) == bytes(ANY.encode_setpoint(1, np.eye(3), 1.0, 0).data)
+
+
+def test_value_errors_are_exact():
+    cases = [
+        (lambda: ANY.encode_arm(1, 1, 256), "ARM_MODE: counter = 256 is outside [0, 255]"),
+        (lambda: ANY.encode_heartbeat(1, 0, 4, 0), "HEARTBEAT: health = 4 is outside [0, 3]"),
+        (lambda: ANY.encode_rate_telem(1, [0, 33.0, 0], 0, 0),
+         "RATE_TELEM: w_B_FRD[1] = -33.0 rad/s is outside [-32.768, 32.767] rad/s"),
+        (lambda: ANY.encode_rate_telem(1, ["a", 0, 0], 0, 0), "RATE_TELEM: w_B is not a 3-vector of numbers"),
+        (lambda: ANY.encode_rate_telem(1, [0, 0], 0, 0), "RATE_TELEM: w_B must be a 3-vector (rad/s), got shape (2,)"),
+        (lambda: ANY.encode_setpoint(1, np.eye(3), "x", 0), "ATT_SETPOINT: thrust_N = 'x' is not a number"),
+    ]  # fmt: skip
+    for call, message in cases:
+        with pytest.raises(OutOfRangeError, match=f"^{re.escape(message)}$"):
+            call()
+    assert np.allclose(ANY.decode(ANY.encode_rate_telem(1, ["1", "2", "3"], 0, 0)).w_B, [1, 2, 3], atol=1e-3)
+    from hardware_interface.protocol import _float
+
+    with pytest.raises(OutOfRangeError, match=r"^M: f = 5\.0 is outside \[0, 1\]$"):  # no unit, no reason
+        _float("M", "f", 5, 0.0, 1.0)
+    assert RejectCounter().last_error is None
+
+
+def test_decode_errors_describe_the_frame():
+    """Bits of the ID spelt out by hand: 0x1FFFFFFF is priority 31, type 0xFFFF, bit 7 1; 0x12345678 is priority
+    0x12 = 18, type 0x3456, bit 7 0; 0x12345680 has bit 7 1 and bit 8 0."""
+    cases = [
+        (can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes(8)),
+         "frame 0x123 is a standard 11-bit frame; Swarmlink uses extended data frames"),
+        (can.Message(arbitration_id=0x123, is_remote_frame=True, dlc=8),
+         "frame 0x123 is a remote frame; Swarmlink uses extended data frames"),
+        (can.Message(arbitration_id=0x123, is_error_frame=True, data=bytes(8)),
+         "frame 0x123 is an error frame; Swarmlink uses extended data frames"),
+        (can.Message(arbitration_id=1 << 29, data=bytes(8)), "arbitration ID 0x20000000 is not a 29-bit ID"),
+        (can.Message(arbitration_id=0, data=bytes(8)),
+         "frame 0x00000000 (priority 0, type 0x0000, bit 7 0) is no Swarmlink message"),
+        (can.Message(arbitration_id=0x1FFFFFFF, data=bytes(8)),
+         "frame 0x1FFFFFFF (priority 31, type 0xFFFF, bit 7 1) is no Swarmlink message"),
+        (can.Message(arbitration_id=0x12345678, data=bytes(8)),
+         "frame 0x12345678 (priority 18, type 0x3456, bit 7 0) is no Swarmlink message"),
+        (can.Message(arbitration_id=0x12345680, data=bytes(8)),
+         "frame 0x12345680 (priority 18, type 0x3456, bit 7 1) is no Swarmlink message"),
+    ]  # fmt: skip
+    for msg, text in cases:
+        with pytest.raises(UnknownFrameError, match=f"^{re.escape(text)}$"):
+            ANY.decode(msg)
