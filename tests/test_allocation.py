@@ -459,6 +459,10 @@ def test_link_lost_node_is_commanded_what_it_holds_and_the_rest_make_up_the_wren
         np.testing.assert_allclose(
             Y[[0, 2, 3]].ravel(), np.linalg.lstsq(asm.N[:, cols], rest, rcond=None)[0], atol=1e-9
         )
+    # the held thrust alone changes (10 N -> 5 N): the outputs follow (the memo keys on held_thrust)
+    alloc.GetInputPort("held_thrust").FixValue(ctx, [0.0, 5.0, 0.0, 0.0])
+    assert alloc.GetOutputPort("thrust_command").Eval(ctx)[1] == 5.0
+    np.testing.assert_allclose(asm.N @ alloc.GetOutputPort("thrust_vectors").Eval(ctx), u, atol=tol)
     # the node comes back: held 0, available again -> the free allocation (the memo sees the input change)
     alloc.GetInputPort("sub_available").FixValue(ctx, np.ones(4))
     alloc.GetInputPort("held_thrust").FixValue(ctx, np.zeros(4))
@@ -492,6 +496,9 @@ def test_lost_node_without_hold_gets_nothing_and_setpoints_follow_the_inputs(kin
     np.testing.assert_allclose(asm.N @ Y.ravel(), u, atol=tol)
     if kind == "bounded":
         assert np.all(T[[0, 1, 3]] >= asm.thrust_min[[0, 1, 3]]) and np.all(T <= asm.thrust_max)
+    alloc.GetInputPort("sub_available").FixValue(ctx, [1.0, 0.0, 1.0, 1.0])  # availability alone changes
+    np.testing.assert_allclose(alloc.GetOutputPort("thrust_vectors").Eval(ctx)[3:6], 0.0, atol=1e-4)
+    alloc.GetInputPort("sub_available").FixValue(ctx, [1.0, 1.0, 0.0, 1.0])
     u2 = u + np.array([0.0, 0.0, 5.0, 0.0, 0.0, 0.0])
     alloc.GetInputPort("wrench_command").FixValue(ctx, u2)
     np.testing.assert_allclose(asm.N @ alloc.GetOutputPort("thrust_vectors").Eval(ctx), u2, atol=tol)
