@@ -71,6 +71,7 @@ def sil_log(tmp_path_factory) -> tuple[int, str, dict]:
     return code, buf.getvalue(), log
 
 
+@pytest.mark.slow
 def test_can_sil_writes_a_log_whose_numbers_add_up(sil_log):
     """1 s of hover over the virtual bus, no faults.
 
@@ -98,6 +99,7 @@ def test_can_sil_writes_a_log_whose_numbers_add_up(sil_log):
     assert meta["can"]["faults"] == {}  # no injector without --fault
 
 
+@pytest.mark.slow
 def test_can_sil_log_tracks_like_the_pure_simulation(sil_log):
     """The arrays: 512 samples at 1/512 s over [0, 1); three sub-aircraft. The error starts at the scenario's
     initial offset (0.2, -0.1, -0.1) m, |e| = sqrt(0.06) = 0.24495 m, and the summary's max and RMS are those of

@@ -38,6 +38,7 @@ def sil(scenario: str, duration: float, faults: str = "") -> object:
 # --------------------------------------------------------------------- the closed loop over the bus
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("scenario", "duration"), [("hover", 10.0), ("independent-6d", 15.0)])
 def test_sil_tracks_within_1p5x_of_the_pure_simulation(scenario, duration):
     r = sil(scenario, duration)
@@ -56,6 +57,7 @@ def test_sil_tracks_within_1p5x_of_the_pure_simulation(scenario, duration):
     assert r.can["realtime_rate"] <= 1.05
 
 
+@pytest.mark.slow
 def test_ten_percent_random_loss_stays_bounded():
     """10 % of the frames lost at random in both directions: errors after 5 s stay under 5 cm / 1 deg."""
     r = sil("hover", 10.0, "drop=0.1 seed=3")
@@ -67,6 +69,7 @@ def test_ten_percent_random_loss_stays_bounded():
     assert r.can["bridge"]["link_losses"] == 0  # 10 % loss never starves a node for 0.1 s
 
 
+@pytest.mark.slow
 def test_setpoint_outage_holds_then_fails_safe_at_the_right_times():
     """Setpoints to node 2 cut over [3, 5) s: HOLD after 3 periods, FAILSAFE after COM_OF_LOSS_T = 1 s, back after."""
     r = sil("hover", 7.0, "outage=3:5:2 send-only")
@@ -109,6 +112,7 @@ def telemetry_loss():
     return r, np.array([t for t, _ in rows]), np.array([h for _, h in rows])
 
 
+@pytest.mark.slow
 def test_telemetry_loss_marks_the_node_lost_and_reported(telemetry_loss):
     """Node 1's ATT and RATE frames vanish on the way to the central over [2, 3) s (the injector's clock is the
     bridge's last update time). Only node 1 is marked lost, once: at its last frame before 2 s (sent at about
@@ -132,12 +136,14 @@ def test_telemetry_loss_marks_the_node_lost_and_reported(telemetry_loss):
     assert lost.size == pytest.approx((t_back - t_lost) / PERIOD, abs=0.5)  # one unbroken stretch
 
 
+@pytest.mark.slow
 def test_node_restart_is_detected_from_uptime_going_backwards():
     r = sil("hover", 4.5, "restart=1@2.5")
     assert r.status is ExitStatus.COMPLETE, r.message
     assert r.can["bridge"]["restarts"] == {1: 1, 2: 0, 3: 0}
 
 
+@pytest.mark.slow
 def test_duplicated_and_reordered_frames_are_counted_not_used():
     r = sil("hover", 4.0, "duplicate=0.1 reorder=0.05 seed=5 recv-only")
     assert r.status is ExitStatus.COMPLETE, r.message
@@ -603,6 +609,7 @@ def test_can_sil_cli_bad_input_is_one_line():
         assert r.returncode == 2 and len(lines) == 1 and fragment in lines[0], r.stderr
 
 
+@pytest.mark.slow
 def test_a_stale_link_takes_its_node_out_of_the_allocation_where_the_rest_can_fly(telemetry_loss):
     """tetra4 (tolerates one loss) over the bus: node 3's frames vanish both ways from 2 s. The bridge marks its
     link lost 0.1 s later and the failure monitor takes it out of N. It still flies what PX4 flies on setpoint
