@@ -871,3 +871,17 @@ def test_decode_errors_describe_the_frame():
     for msg, text in cases:
         with pytest.raises(UnknownFrameError, match=f"^{re.escape(text)}$"):
             ANY.decode(msg)
+
+
+def test_every_reflection_is_refused_and_a_bool_is_no_counter():
+    """200 random reflections (pydrake rotations times diag(1, 1, -1): orthonormal, determinant -1) are refused
+    as reflections; True is not a counter even though it is an int."""
+    from pydrake.math import RollPitchYaw, RotationMatrix
+
+    rng = np.random.default_rng(7)
+    for rpy in rng.uniform(-3.0, 3.0, size=(200, 3)):
+        M = RotationMatrix(RollPitchYaw(*rpy)).matrix() @ np.diag([1.0, 1.0, -1.0])
+        with pytest.raises(OutOfRangeError, match=r"\(determinant -1: a reflection\)$"):
+            ANY.encode_att_telem(1, M, 1.0, 0)
+    with pytest.raises(OutOfRangeError, match=r"^ATT_SETPOINT: counter = True is not an integer$"):
+        ANY.encode_setpoint(1, np.eye(3), 1.0, True)
