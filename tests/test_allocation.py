@@ -79,6 +79,7 @@ def test_lost_sub_aircraft_carries_nothing_and_the_rest_reallocate():
     np.testing.assert_allclose(hex6.N @ Y.ravel(), u, atol=2e-3)
 
 
+@pytest.mark.slow
 def test_aggressive_manoeuvre_pinv_breaks_the_joints_bounded_does_not():
     """aggressive-6d with joint stops: N⁺ asks for tilts past 55°, loses thrust at the stops and runs away;
     the bounded allocator keeps every quadrotor inside its cone and thrust limits and keeps tracking."""
@@ -144,6 +145,7 @@ def tetra_failure_runs():
     return runs
 
 
+@pytest.mark.slow
 def test_losing_one_of_four_bounded_reallocation_recovers(tetra_failure_runs):
     """Measured: largest errors after the loss 0.89 m and 19.2 deg, then 0.05 m and 0.05 deg after 12 s."""
     r = tetra_failure_runs["bounded", True]
@@ -158,6 +160,7 @@ def test_losing_one_of_four_bounded_reallocation_recovers(tetra_failure_runs):
     assert r.ava.allocator.fallbacks == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", [("bounded", False), ("pinv", True)], ids=["bounded-no-reallocation", "pinv"])
 def test_losing_one_of_four_without_bounded_reallocation_runs_away(tetra_failure_runs, case):
     """Without reallocation the allocator keeps asking the dead vehicle for a quarter of the wrench; the
@@ -169,6 +172,7 @@ def test_losing_one_of_four_without_bounded_reallocation_runs_away(tetra_failure
     assert np.isfinite(r.log["p0"]).all()
 
 
+@pytest.mark.slow
 def test_three_losing_one_cannot_hover_and_stops_with_a_reason():
     """prototype loses node 3: rank(N) = 5 and the safe mode latches at 4.1 s. No allocation can hold it: the
     torque about the line through the two remaining joints is h·F·n (h = 0.225 m from the COM), and every thrust

@@ -66,6 +66,9 @@ def _project(points: np.ndarray, camera: np.ndarray, target: np.ndarray) -> np.n
     return np.stack([0.5 * WIDTH + k * (d @ r) / depth, 0.5 * HEIGHT - k * (d @ u) / depth], axis=1)
 
 
+pytestmark = pytest.mark.slow  # renders the recording in headless Chromium
+
+
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory):
     """(screenshot RGB [H,W,3] in 0..1, expected pixel of platform and of each joint, initial ones too)."""

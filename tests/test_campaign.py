@@ -96,6 +96,7 @@ def test_parse_uncertainty():
             parse_uncertainty(bad)
 
 
+@pytest.mark.slow
 def test_campaign_rows_metrics_and_failures(campaign):
     specs, rows = campaign
     assert [(r["scenario"], r["controller"], r["seed"]) for r in rows] == [
@@ -125,6 +126,7 @@ def test_campaign_rows_metrics_and_failures(campaign):
     assert math.isnan(err["sim_time_s"])
 
 
+@pytest.mark.slow
 def test_rerun_gives_identical_rows(campaign, client, tmp_path):
     specs, rows = campaign
     again = run_campaign(specs[:4], client)
@@ -170,6 +172,7 @@ def test_cli_bad_input_one_line_exit_2(tmp_path, args, fragment):
     assert fragment in lines[0], lines[0]
 
 
+@pytest.mark.slow
 def test_cli_campaign_writes_table_and_plot(tmp_path):
     out = tmp_path / "c"
     proc = _cli(

@@ -42,6 +42,7 @@ def test_notebook_is_stored_without_outputs(path: Path):
         assert "attachments" not in cell or not cell.attachments, f"{path.name} cell {j} has attachments"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs_top_to_bottom(path: Path, tmp_path: Path, monkeypatch):
     import nbformat
