@@ -69,9 +69,16 @@ MODULES: dict[str, tuple[str, list[str]]] = {
         ["tests/test_allocation.py", "-k", "not aggressive and not losing and not three", *NOT_SLOW],
     ),
     "px4": ("ava_drake/systems/px4.py", ["tests/test_px4.py", *NOT_SLOW]),
-    "protocol": ("hardware_interface/protocol.py", ["tests/test_protocol.py", *NOT_SLOW]),
+    # the 1e5-frame fuzz (8 s a run) and the throughput test (a timed bound) would make every mutant slow
+    "protocol": (
+        "hardware_interface/protocol.py",
+        ["tests/test_protocol.py", "-k", "not 1e5 and not are_fast", *NOT_SLOW],
+    ),
     # "model" alone would also select test_mpc_is_competent_on_the_nominal_model (50 s of closed loop)
-    "mpc_model": ("mpc/model.py", ["tests/test_mpc.py", "-k", "model_step or jacobian or config", *NOT_SLOW]),
+    "mpc_model": (
+        "mpc/model.py",
+        ["tests/test_mpc.py", "-k", "model_step or jacobian or config or terminal", *NOT_SLOW],
+    ),
 }
 ALIASES = {Path(src).with_suffix("").as_posix(): name for name, (src, _) in MODULES.items()}
 ALIASES.update({Path(src).with_suffix("").as_posix().split("/", 1)[1]: name for name, (src, _) in MODULES.items()})
