@@ -3,7 +3,7 @@
 ``AvaError`` is the root. ``AvaInputError`` (also a ``ValueError``) means the user gave
 something invalid — the message names the field, the value and what to do; the CLI
 prints it on one line and exits with code 2. ``SimulationDiverged`` means a closed-loop
-run left its safe envelope; it carries the :class:`~ava_drake.simulation.ExitStatus`.
+run left its safe envelope; it carries the :class:`~diagrams.run.ExitStatus`; the CLI exits with code 3.
 """
 
 from __future__ import annotations
@@ -15,6 +15,10 @@ class AvaError(Exception):
 
 class AvaInputError(AvaError, ValueError):
     """Invalid user input (assembly, scenario, command-line option)."""
+
+
+class AssemblyError(AvaInputError):
+    """An assembly description is invalid; the message names the field and the fix."""
 
 
 class SimulationDiverged(AvaError):

@@ -16,7 +16,11 @@ from typing import Any
 import numpy as np
 
 from .errors import AvaInputError
-from .rotations import rotation_angle, rotmat_to_rpy
+from .metrics import log_array as _array
+from .metrics import tracking_errors
+from .reliability import loss_probability
+from .rotations import rotmat_to_rpy
+from .visualization import sub_rgba
 
 __all__ = [
     "STYLE",
@@ -56,40 +60,7 @@ _ACT_STYLE = {"color": ACTUAL_COLOR, "linestyle": "-"}
 
 def _sub_colors(n: int) -> list[tuple[float, float, float]]:
     """The quadrotors' colours, the same as in the Meshcat view."""
-    from .visualization import sub_rgba
-
     return [(c.r(), c.g(), c.b()) for c in (sub_rgba(i) for i in range(n))]
-
-
-# --------------------------------------------------------------------------- log access
-
-
-def _array(log: dict, key: str, shape_tail: tuple[int, ...], K: int | None = None) -> np.ndarray:
-    if key not in log:
-        raise AvaInputError(f"log: key '{key}' is missing; the log needs t, p0, p0_ref, R0, R0_ref (recorder layout)")
-    a = np.asarray(log[key], dtype=float)
-    ok = a.ndim == 1 + len(shape_tail) and all(s is None or a.shape[1 + j] == s for j, s in enumerate(shape_tail))
-    if not ok or (K is not None and a.shape[0] != K):
-        want = ", ".join(["K" if K is None else str(K)] + ["n" if s is None else str(s) for s in shape_tail])
-        raise AvaInputError(f"log: '{key}' has shape {a.shape}; expected [{want}]")
-    return a
-
-
-def tracking_errors(log: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Position error norm |p0 - p0_ref| (m) and attitude error angle of R0_ref^T R0 (deg), each [K].
-
-    Reads the log keys ``p0`` [K,3], ``p0_ref`` [K,3], ``R0`` [K,3,3] and ``R0_ref`` [K,3,3].
-    The angle is 0..180 deg; a non-finite sample gives NaN.
-    """
-    p0 = _array(log, "p0", (3,))
-    K = p0.shape[0]
-    p0_ref = _array(log, "p0_ref", (3,), K)
-    R0 = _array(log, "R0", (3, 3), K)
-    R0_ref = _array(log, "R0_ref", (3, 3), K)
-    pos_err = np.linalg.norm(p0 - p0_ref, axis=1)
-    att_err = np.array([rotation_angle(R0_ref[k].T @ R0[k]) for k in range(K)])
-    att_err[~(np.isfinite(R0).all(axis=(1, 2)) & np.isfinite(R0_ref).all(axis=(1, 2)))] = np.nan
-    return pos_err, np.degrees(att_err)
 
 
 def _rpy(R: np.ndarray) -> np.ndarray:
@@ -351,8 +322,6 @@ def plot_reliability(curves: dict[str, tuple[int, int]], path: str | Path, p_max
     from matplotlib import rc_context
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-
-    from .reliability import loss_probability
 
     out = _output_path(path)
     p = np.linspace(0.0, p_max, 201)

@@ -15,11 +15,8 @@ but optimistic: thrusts are one-sided.
 
 from __future__ import annotations
 
-import argparse
 from itertools import combinations
 from math import comb
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -98,37 +95,3 @@ def fault_report(assembly: Assembly, p: float = 0.01, min_margin: float = 0.05) 
         f"{loss_probability(n, p, 0):.3g} tolerating none"
     )
     return lines
-
-
-def add_faults_parser(sub: Any) -> None:
-    """``ava faults``: what an assembly's geometry and limits tolerate (see :func:`fault_report`)."""
-    from .cli import positive_float
-
-    p = sub.add_parser(
-        "faults",
-        help="control margins after each loss, tolerated failures, reliability",
-        description="Control margin of an assembly with all vehicles and after each single loss; reliability.",
-    )
-    p.add_argument("--assembly", default="prototype", help="built-in name or YAML file (default: prototype)")
-    p.add_argument("--p", type=float, default=0.01, help="failure probability of one autopilot (default 0.01)")
-    p.add_argument("--min-margin", type=positive_float, default=0.05, help="margin a loss must leave (default 0.05)")
-    p.add_argument("--plot", type=Path, metavar="OUT.png", help="plot loss probability against p")
-
-
-def cmd_faults(args: argparse.Namespace) -> int:
-    from .errors import AvaInputError
-    from .params import load_assembly
-    from .plotting import plot_reliability
-
-    if not 0.0 <= args.p <= 1.0:
-        raise AvaInputError(f"--p {args.p}: a probability must be in [0, 1]")
-    asm = load_assembly(args.assembly)
-    print("\n".join(fault_report(asm, args.p, args.min_margin)))
-    if args.plot:
-        k = tolerated_failures(asm, min_margin=args.min_margin)
-        curves = {f"{asm.name}, n = {asm.n}, none tolerated": (asm.n, 0)}
-        if k:
-            curves[f"{asm.name}, n = {asm.n}, {k} tolerated"] = (asm.n, k)
-        curves.setdefault("prototype, n = 3, none tolerated (Remark 8)", (3, 0))
-        print(f"wrote {plot_reliability(curves, args.plot)}")
-    return 0

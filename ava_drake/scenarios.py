@@ -14,8 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from .config_io import Reader, resolve_config
 from .errors import AvaInputError
-from .params import Assembly, Reader, resolve_config
+from .params import Assembly
 from .rotations import rotmat_to_quat, rpy_to_rotmat
 from .state import payload_state
 from .systems.disturbance import DisturbanceSpec

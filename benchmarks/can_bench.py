@@ -10,7 +10,7 @@ Usage: python benchmarks/can_bench.py [--frames 20000] [--json OUT.json]
   emulated node's non-blocking drain has decoded it, over python-can's virtual bus, and the
   Notifier path's latency from a telemetry send to the bridge's store (median, p99).
 
-The codec and latency measurements are ``ava_drake.bench``'s (``ava bench`` reports them with targets).
+The codec and latency measurements are ``ava_app.bench``'s (``ava bench`` reports them with targets).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import json
 
 import numpy as np
 
-from ava_drake.bench import can_throughput, setpoint_latency, telemetry_latency
+from ava_app.bench import can_throughput, setpoint_latency, telemetry_latency
 from ava_drake.params import load_assembly
 from hardware_interface.busload import max_nodes, swarmlink_load
 

@@ -31,7 +31,7 @@ def _run(assembly: str, scenario: str) -> dict[str, np.ndarray]:
     try:  # the run loop's home after issue 12
         from diagrams.run import run_simulation
     except ImportError:
-        from ava_drake.simulation import run_simulation
+        from diagrams import run_simulation
     result = run_simulation(load_assembly(assembly), load_scenario(scenario), "tlc", duration=DURATION)
     return {k: np.asarray(v) for k, v in result.log.items() if np.asarray(v).dtype.kind in "fiub"}
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
-from ava_drake.simulation import run_simulation
+from diagrams import run_simulation
 from mpc import MpcController, load_mpc_config
 from mpc.config import DEFAULT
 

@@ -12,9 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ava_drake.metrics import settling_time, tracking_errors
 from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
-from ava_drake.simulation import run_simulation, settling_time, tracking_errors
+from diagrams import run_simulation
 
 REPO = Path(__file__).resolve().parents[1]
 RUNS = [

@@ -1,5 +1,29 @@
-"""Diagrams: one builder wires the paper's Figure 3 for any controller and plant."""
+"""Diagrams: one builder wires the paper's Figure 3 for any controller and plant, and runs it.
 
-from .builder import CONTROLLERS, PLANTS, AvaDiagram, PlantPorts, build_diagram
+- ``builder``: ``build_diagram`` and the registries ``CONTROLLERS``, ``PLANTS``;
+- ``plants``: ``PlantPorts`` and the simulated plant; ``can_plant``: ``plant="can"`` (SIL, or hardware);
+- ``run``: the run loop (``run_simulation``, ``run_diagram``, ``ExitStatus``, ``SimResult``);
+- ``logfile``: ``save_log`` / ``load_log``.
+"""
 
-__all__ = ["build_diagram", "AvaDiagram", "PlantPorts", "CONTROLLERS", "PLANTS"]
+from .builder import CONTROLLERS, PLANTS, AvaDiagram, build_diagram
+from .logfile import LogFile, load_log, save_log
+from .plants import PlantPorts
+from .run import DEFAULT_SIMULATOR_CONFIG, ExitStatus, SimResult, run_diagram, run_simulation, simulator_config
+
+__all__ = [
+    "build_diagram",
+    "AvaDiagram",
+    "PlantPorts",
+    "CONTROLLERS",
+    "PLANTS",
+    "run_simulation",
+    "run_diagram",
+    "simulator_config",
+    "DEFAULT_SIMULATOR_CONFIG",
+    "ExitStatus",
+    "SimResult",
+    "save_log",
+    "load_log",
+    "LogFile",
+]

@@ -32,16 +32,14 @@ node plus one from the central computer (node 0); ARM_MODE only on change (not i
 
 from __future__ import annotations
 
-import argparse
 import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ava_drake.cli import positive_float
 from ava_drake.errors import AvaInputError
 
-from .protocol import DBC_PATH, NODE_ID_MAX
+from .protocol import DBC_PATH
 
 __all__ = [
     "CLASSIC_DLC_MAX",
@@ -55,8 +53,6 @@ __all__ = [
     "swarmlink_messages",
     "swarmlink_load",
     "swarmlink_max_nodes",
-    "add_can_parser",
-    "cmd_can",
 ]
 
 CLASSIC_DLC_MAX = 8
@@ -273,124 +269,3 @@ def swarmlink_max_nodes(rate_hz: float, limit: float = DEFAULT_LIMIT, **kwargs: 
     """Largest n with ``swarmlink_load(n, rate_hz, **kwargs) <= limit`` (not capped at 127)."""
     msgs = kwargs.pop("messages", None) or swarmlink_messages()
     return _largest_n(lambda n: swarmlink_load(n, rate_hz, messages=msgs, **kwargs), limit)
-
-
-# --------------------------------------------------------------------------- the command
-
-
-def _fraction(s: str) -> float:
-    v = positive_float(s)
-    if v > 1:
-        raise argparse.ArgumentTypeError(f"'{s}' must be a bus fraction in (0, 1]")
-    return v
-
-
-def add_can_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``can`` (with ``can busload``) to the ``ava`` subcommands; returns the ``can`` parser.
-
-    The returned parser's ``can_subparsers`` attribute is its sub-subcommand group, for further
-    ``can`` commands (``can sil``). A sub-subcommand may ``set_defaults(can_func=handler)``;
-    :func:`cmd_can` calls it.
-    """
-    p = subparsers.add_parser(
-        "can",
-        help="the Swarmlink CAN bus: bus load (and more)",
-        description="The Swarmlink CAN bus between the central computer and the PX4 quadrotors.",
-    )
-    can_sub = p.add_subparsers(dest="can_command", parser_class=type(p), metavar="CAN_COMMAND")
-    b = can_sub.add_parser(
-        "busload",
-        help="frame sizes, bus load and the largest assembly the bus carries",
-        description="Worst-case bits per Swarmlink frame, the bus load of the assembly at its control rate, "
-        "and the largest number of quadrotors at <= the limit (50 %%).",
-    )
-    b.add_argument("--assembly", default="prototype", help="built-in name or YAML file (default: prototype)")
-    b.add_argument("--rate", type=positive_float, metavar="HZ", help="control rate (default: the assembly's TLC rate)")
-    b.add_argument("--bitrate", type=positive_float, default=DEFAULT_BITRATE, metavar="BPS", help="default 1000000")
-    b.add_argument("--fd", action="store_true", help="CAN FD with bit-rate switching")
-    b.add_argument(
-        "--data-bitrate",
-        type=positive_float,
-        metavar="BPS",
-        help=f"CAN FD data-phase bit rate (default {DEFAULT_FD_DATA_BITRATE:.0f}; needs --fd)",
-    )
-    b.add_argument("--limit", type=_fraction, default=DEFAULT_LIMIT, help="bus-load limit, fraction (default 0.5)")
-    b.set_defaults(can_func=_cmd_busload)
-    p.set_defaults(_can_parser=p)
-    p.can_subparsers = can_sub  # type: ignore[attr-defined]
-    return p
-
-
-def cmd_can(args: argparse.Namespace) -> int:
-    """Run the ``can`` sub-subcommand in ``args``; exit code (0 ok, 2 usage)."""
-    func = getattr(args, "can_func", None)
-    if func is None and getattr(args, "can_command", None) == "sil":  # hardware_interface.sil.add_sil_parser
-        from .sil import cmd_sil as func
-    if func is None:
-        parser = getattr(args, "_can_parser", None)
-        if parser is not None:
-            parser.print_help()
-        return 2
-    return int(func(args))
-
-
-def _cmd_busload(args: argparse.Namespace) -> int:
-    from ava_drake.params import load_assembly
-
-    if args.data_bitrate is not None and not args.fd:
-        raise AvaInputError("--data-bitrate applies to CAN FD only: add --fd")
-    asm = load_assembly(args.assembly)
-    rate = args.rate if args.rate is not None else 1.0 / asm.tlc.period
-    data_bitrate = (args.data_bitrate or DEFAULT_FD_DATA_BITRATE) if args.fd else None
-    if args.fd and data_bitrate < args.bitrate:
-        raise AvaInputError(f"--data-bitrate {data_bitrate:.0f} is below the nominal --bitrate {args.bitrate:.0f}")
-    msgs = swarmlink_messages()
-    kw = {"fd": args.fd, "data_bitrate": data_bitrate}
-
-    bus = (
-        f"CAN FD {args.bitrate / 1e6:g} / {data_bitrate / 1e6:g} Mbit/s"
-        if args.fd
-        else f"classic CAN {args.bitrate / 1e6:g} Mbit/s"
-    )
-    print(f"Swarmlink bus load: assembly '{asm.name}' (n = {asm.n}), control rate {rate:g} Hz, {bus}")
-    head = ("message", "direction", "sent", "bytes", "bits (no stuffing)", "bits (worst case)", "time worst (us)")
-    rows = []
-    sent_names = {"ControlPeriod": "every period", "Heartbeat": "", "Event": "on change"}
-    dir_names = {"CentralToNode": "central->node", "NodeToCentral": "node->central", "Both": "both"}
-    for m in msgs:
-        sent = sent_names.get(m.schedule, m.schedule)
-        if m.schedule == "Heartbeat":
-            sent = f"{1000.0 / (m.cycle_time_ms or 1000):g} Hz"
-        if args.fd:
-            n0, d0 = fd_frame_bits(m.length, m.extended, False)
-            n1, d1 = fd_frame_bits(m.length, m.extended, True)
-            nominal, worst = f"{n0} + {d0}", f"{n1} + {d1}"
-        else:
-            nominal = str(frame_bits(m.length, m.extended, False))
-            worst = str(frame_bits(m.length, m.extended, True))
-        t = frame_time(m.length, m.extended, args.bitrate, **kw)
-        rows.append(
-            (m.name, dir_names.get(m.direction, m.direction), sent, str(m.length), nominal, worst, f"{t * 1e6:.1f}")
-        )
-    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
-    for r in [head, *rows]:
-        print(
-            "  "
-            + "  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))
-        )
-    print("  (HEARTBEAT: one a second from each node and one from the central computer, node 0; ARM_MODE: on change,")
-    print("  not in the steady load" + ("; CAN FD bits: at the nominal rate + at the data rate)" if args.fd else ")"))
-    load = swarmlink_load(asm.n, rate, args.bitrate, messages=msgs, **kw)
-    fps = sum(m.frames_per_s(asm.n, rate) for m in msgs)
-    n_max = swarmlink_max_nodes(rate, args.limit, bitrate=args.bitrate, messages=msgs, **kw)
-    cap = f" (node IDs allow {NODE_ID_MAX})" if n_max <= NODE_ID_MAX else f" (but node IDs allow only {NODE_ID_MAX})"
-    summary = [
-        ("frames per second", f"{fps:g}"),
-        (f"bus load at n = {asm.n}", f"{100 * load:.2f} %"),
-        (f"largest n at <= {100 * args.limit:g} %", f"{n_max}{cap}"),
-        (f"bus load at n = {n_max}", f"{100 * swarmlink_load(n_max, rate, args.bitrate, messages=msgs, **kw):.2f} %"),
-    ]
-    w = max(len(k) for k, _ in summary)
-    for k, v in summary:
-        print(f"  {k:<{w}}  {v}")
-    return 0

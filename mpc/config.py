@@ -6,8 +6,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ava_drake.config_io import Reader, read_yaml
 from ava_drake.errors import AvaInputError
-from ava_drake.params import Reader, _read_yaml
 
 DEFAULT = Path(__file__).with_name("mpc.yaml")
 
@@ -33,7 +33,7 @@ class MpcConfig:
 
 def load_mpc_config(spec: str | Path | dict[str, Any] | None = None) -> MpcConfig:
     source = str(spec) if spec is not None and not isinstance(spec, dict) else str(DEFAULT)
-    data = spec if isinstance(spec, dict) else _read_yaml(Path(spec) if spec else DEFAULT, "MPC config", MpcConfigError)
+    data = spec if isinstance(spec, dict) else read_yaml(Path(spec) if spec else DEFAULT, "MPC config", MpcConfigError)
     r = Reader(data, "", source, MpcConfigError)
     horizon = r.number("horizon", positive=True)
     if horizon != int(horizon) or horizon < 2:

@@ -19,7 +19,7 @@ def cached_run(assembly: str, scenario: str, duration: float | None = None, cont
     """One closed-loop run per (assembly, scenario, duration, controller) per test process."""
     from ava_drake.params import load_assembly
     from ava_drake.scenarios import load_scenario
-    from ava_drake.simulation import run_simulation
+    from diagrams import run_simulation
 
     asm_spec = str(ASSEMBLIES / assembly) if assembly.endswith(".yaml") else assembly
     return run_simulation(load_assembly(asm_spec), load_scenario(scenario), controller, duration=duration)

@@ -8,10 +8,11 @@ import pytest
 from conftest import ASSEMBLIES
 
 from ava_drake.limits import thrust_polytope, tilt_from_normal
+from ava_drake.metrics import tracking_errors
 from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
-from ava_drake.simulation import ExitStatus, run_simulation, tracking_errors
 from ava_drake.systems.allocator import BoundedAllocator
+from diagrams import ExitStatus, run_simulation
 
 ASM = load_assembly("prototype")
 

@@ -1,5 +1,5 @@
 """`ava bench`: ring assemblies, ratios to the targets, the JSON it writes. No speed is asserted here:
-the targets live in the benchmark (``ava_drake.bench.TARGETS``), not in timed tests."""
+the targets live in the benchmark (``ava_app.bench.TARGETS``), not in timed tests."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-from ava_drake.bench import TARGETS, ratio, ring_assembly, scaling_exponent
+from ava_app.bench import TARGETS, ratio, ring_assembly, scaling_exponent
 from ava_drake.params import AssemblyError, load_assembly
 
 
@@ -56,7 +56,7 @@ def test_ratios_and_scaling_exponent():
 def _bench(args: list[str], cwd) -> subprocess.CompletedProcess:
     env = dict(os.environ, MPLBACKEND="Agg")
     return subprocess.run(
-        [sys.executable, "-m", "ava_drake.cli", "bench", *args], cwd=cwd, env=env, capture_output=True, text=True,
+        [sys.executable, "-m", "ava_app.cli", "bench", *args], cwd=cwd, env=env, capture_output=True, text=True,
         timeout=300,
     )  # fmt: skip
 

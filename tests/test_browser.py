@@ -80,8 +80,8 @@ def rendered(tmp_path_factory):
 
     from ava_drake.params import load_assembly
     from ava_drake.scenarios import load_scenario
-    from ava_drake.simulation import run_simulation
     from ava_drake.visualization import record_to_html, start_recording
+    from diagrams import run_simulation
 
     out = tmp_path_factory.mktemp("browser")
     asm = load_assembly("prototype")

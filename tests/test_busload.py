@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-import argparse
 import re
 
 import pytest
 
-from ava_drake.cli import _Parser
+from ava_app.cli import main as ava_main
 from ava_drake.errors import AvaInputError
 from ava_drake.params import load_assembly
 from hardware_interface.busload import (
     FD_LENGTHS,
-    add_can_parser,
     bus_load,
-    cmd_can,
     fd_frame_bits,
     frame_bits,
     frame_time,
@@ -115,10 +112,7 @@ def test_max_nodes_edge_cases():
 
 
 def run(argv: list[str], capsys) -> tuple[int, str]:
-    top = _Parser(prog="ava")
-    sub = top.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
-    add_can_parser(sub)
-    code = cmd_can(top.parse_args(argv))
+    code = ava_main(argv)
     return code, capsys.readouterr().out
 
 
@@ -155,22 +149,18 @@ def test_busload_fd(capsys):
 
 
 def test_busload_input_errors(capsys, tmp_path):
-    with pytest.raises(AvaInputError, match="--data-bitrate applies to CAN FD only"):
-        run(["can", "busload", "--data-bitrate", "2000000"], capsys)
-    with pytest.raises(AvaInputError):
-        run(["can", "busload", "--assembly", str(tmp_path / "nope.yaml")], capsys)
+    assert ava_main(["can", "busload", "--data-bitrate", "2000000"]) == 2
+    assert capsys.readouterr().err == "ava: error: --data-bitrate applies to CAN FD only: add --fd\n"
+    assert ava_main(["can", "busload", "--assembly", str(tmp_path / "nope.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("ava: error: ") and "nope.yaml" in err and err.count("\n") == 1
     with pytest.raises(SystemExit) as e:
-        run(["can", "busload", "--rate", "-5"], capsys)
+        ava_main(["can", "busload", "--rate", "-5"])
     assert e.value.code == 2
 
 
-def test_can_without_a_subcommand_prints_help_and_the_group_is_extensible(capsys):
-    top = _Parser(prog="ava")
-    sub = top.add_subparsers(dest="command", parser_class=_Parser)
-    can_parser = add_can_parser(sub)
-    extra = can_parser.can_subparsers.add_parser("hello")  # as `ava can sil` will be added
-    extra.set_defaults(can_func=lambda args: 7)
-    assert cmd_can(top.parse_args(["can", "hello"])) == 7
-    assert cmd_can(top.parse_args(["can"])) == 2
-    assert "busload" in capsys.readouterr().out
-    assert isinstance(can_parser, argparse.ArgumentParser)
+def test_can_without_a_subcommand_prints_its_help_and_exits_2(capsys):
+    code, out = run(["can"], capsys)
+    assert code == 2
+    for sub in ("busload", "sil", "dbc"):
+        assert sub in out

@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from ava_drake.campaign import (
+from ava_app.campaign import (
     TIMING_COLUMNS,
     RunSpec,
     Uncertainty,
@@ -143,7 +143,7 @@ def test_rerun_gives_identical_rows(campaign, client, tmp_path):
 def _cli(args: list[str], cwd) -> subprocess.CompletedProcess:
     env = dict(os.environ, MPLBACKEND="Agg")
     return subprocess.run(
-        [sys.executable, "-m", "ava_drake.cli", "campaign", *args],
+        [sys.executable, "-m", "ava_app.cli", "campaign", *args],
         cwd=cwd,
         env=env,
         capture_output=True,

@@ -1,4 +1,4 @@
-"""The ``ava can dbc`` and ``ava can sil --log`` commands, end to end through ``ava_drake.cli.main``."""
+"""The ``ava can dbc`` and ``ava can sil --log`` commands, end to end through ``ava_app.cli.main``."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from conftest import ASSEMBLIES, cached_run
 from pydrake.math import RotationMatrix
 
-from ava_drake.cli import main
+from ava_app.cli import main
 from ava_drake.params import load_assembly
 from hardware_interface.protocol import Codec
 

@@ -13,12 +13,13 @@ from conftest import cached_run
 from pydrake.math import RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
+from ava_app.sil import parse_faults, run_sil
+from ava_drake.metrics import tracking_errors
 from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
-from ava_drake.simulation import ExitStatus, tracking_errors
+from diagrams import ExitStatus
 from hardware_interface.bus import SimClock
 from hardware_interface.protocol import Codec, Health, Heartbeat, Mode, MsgType, Setpoint, frame_id
-from hardware_interface.sil import parse_faults, run_sil
 
 ASM = load_assembly("prototype")
 PERIOD = 1.0 / 256.0  # s, the bridge's setpoint period and the nodes' update period
@@ -603,7 +604,7 @@ def test_can_sil_cli_bad_input_is_one_line():
         (["--fault", "restart=9@1"], "node 9 is not in the assembly"),
         (["--duration", "-2"], "--duration -2.0: must be a finite number of seconds > 0"),
     ):
-        r = subprocess.run([sys.executable, "-m", "ava_drake.cli", "can", "sil", *args], capture_output=True,
+        r = subprocess.run([sys.executable, "-m", "ava_app.cli", "can", "sil", *args], capture_output=True,
                            text=True, env=env, timeout=120)  # fmt: skip
         lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
         assert r.returncode == 2 and len(lines) == 1 and fragment in lines[0], r.stderr

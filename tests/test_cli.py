@@ -1,10 +1,10 @@
 """Tests of the ``ava sim`` command and of ``ava``'s exit codes.
 
 Bad input must end with exit code 2 and exactly one line on stderr, ``ava: error: ...``,
-naming the field and the value, never a traceback. Those checks run ``ava_drake.cli.main`` in
+naming the field and the value, never a traceback. Those checks run ``ava_app.cli.main`` in
 this process (the ``ava`` fixture: an exception escaping ``main`` fails the test, as a traceback
 would); the runs, the Meshcat server, Ctrl-C and bare ``ava`` run as a subprocess
-(``python -m ava_drake.cli``). Closed-loop runs are marked slow.
+(``python -m ava_app.cli``). Closed-loop runs are marked slow.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ REPO = Path(__file__).parents[1]
 def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     env = dict(os.environ, MPLBACKEND="Agg")
     return subprocess.run(
-        [sys.executable, "-m", "ava_drake.cli", *args],
+        [sys.executable, "-m", "ava_app.cli", *args],
         cwd=cwd,
         env=env,
         capture_output=True,
@@ -45,7 +45,7 @@ def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
 @pytest.fixture
 def ava(monkeypatch, capsys, tmp_path) -> Callable[[list[str]], subprocess.CompletedProcess]:
     """``ava ARGS`` in this process, from ``tmp_path``: its exit code, stdout and stderr."""
-    from ava_drake.cli import main
+    from ava_app.cli import main
 
     monkeypatch.chdir(tmp_path)
 
@@ -318,7 +318,7 @@ def _read_meshcat_url(proc: subprocess.Popen, timeout: float = 60.0) -> str:
 def _popen(args: list[str], cwd: Path) -> subprocess.Popen:
     env = dict(os.environ, MPLBACKEND="Agg")
     return subprocess.Popen(
-        [sys.executable, "-m", "ava_drake.cli", *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
+        [sys.executable, "-m", "ava_app.cli", *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
     )  # fmt: skip
 
@@ -394,7 +394,7 @@ def test_ctrl_c_during_a_run_is_one_line_exit_130(tmp_path):
 def test_ctrl_c_before_the_run_starts_is_one_line_exit_130(monkeypatch, capsys, when):
     """A Ctrl-C while the parser imports its modules: a KeyboardInterrupt, or (inside pydrake's import) an
     ImportError caused by one. Both end as one line and 130; any other ImportError still propagates."""
-    from ava_drake import cli
+    from ava_app import cli
 
     def interrupted() -> None:
         if when == "parsing":

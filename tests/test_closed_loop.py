@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 from conftest import cached_run
 
+from ava_drake.metrics import settling_time, tracking_errors
 from ava_drake.rotations import quat_to_rotmat
-from ava_drake.simulation import ExitStatus, settling_time, tracking_errors
+from diagrams import ExitStatus
 
 pytestmark = pytest.mark.slow
 
@@ -219,7 +220,7 @@ def test_logged_torque_is_the_one_applied_over_the_next_interval():
 def test_runs_are_reproducible_and_seeded():
     from ava_drake.params import load_assembly
     from ava_drake.scenarios import load_scenario
-    from ava_drake.simulation import run_simulation
+    from diagrams import run_simulation
 
     asm = load_assembly("prototype")
     sc = load_scenario("hover-wind")
@@ -237,7 +238,7 @@ def test_a_diverging_run_stops_with_a_reason_not_a_nan(tmp_path):
     """Inner-loop gain far beyond what the 128 Hz controller can hold: caught early, with the reason."""
     from ava_drake.params import load_assembly
     from ava_drake.scenarios import load_scenario
-    from ava_drake.simulation import run_simulation
+    from diagrams import run_simulation
 
     asm = load_assembly({"base": "prototype", "tlc": {"omega_att_inner": 400.0}})
     r = run_simulation(asm, load_scenario("hover"), duration=10.0)
@@ -246,7 +247,7 @@ def test_a_diverging_run_stops_with_a_reason_not_a_nan(tmp_path):
     assert "run stopped at t =" in r.message and r.status.value in r.message
     assert np.all(np.isfinite(r.log["p0"])) and np.all(np.isfinite(r.log["w0"]))
     from ava_drake.errors import SimulationDiverged
-    from ava_drake.simulation import raise_if_diverged
+    from diagrams import raise_if_diverged
 
     with pytest.raises(SimulationDiverged, match=r"run stopped at t = \d+\.\d{3} s") as ei:
         raise_if_diverged(r)

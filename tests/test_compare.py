@@ -14,7 +14,7 @@ import json
 import numpy as np
 import pytest
 
-from ava_drake.compare import seeded
+from ava_app.compare import seeded
 from ava_drake.plotting import tracking_errors
 from ava_drake.scenarios import load_scenario
 
@@ -55,10 +55,10 @@ def observed_inputs(ava, times: np.ndarray) -> dict[str, np.ndarray | None]:
 
 @pytest.fixture(scope="module")
 def compare_dir(tmp_path_factory):
-    """``ava compare`` in this process (as ``ava_drake.cli.main``), with a spy on each run: the scenario's seeds
+    """``ava compare`` in this process (as ``ava_app.cli.main``), with a spy on each run: the scenario's seeds
     and what its disturbance source and sensor produced."""
-    import ava_drake.compare as compare_mod
-    from ava_drake.cli import main
+    import ava_app.compare as compare_mod
+    from ava_app.cli import main
 
     out = tmp_path_factory.mktemp("compare")
     calls: list[dict] = []
@@ -187,9 +187,9 @@ def test_different_seeds_get_different_disturbance_and_noise(compare_dir):
 
 
 def test_bad_compare_input_is_one_line_exit_2(tmp_path, capsys):
-    """Bad input ends as one line and exit 2 before any run (``ava_drake.cli.main`` in this process: an exception
+    """Bad input ends as one line and exit 2 before any run (``ava_app.cli.main`` in this process: an exception
     escaping it fails the test, as a traceback would); nothing is written to ``--out``."""
-    from ava_drake.cli import main
+    from ava_app.cli import main
 
     for args, fragment in (
         (["--controllers", "tlc", "pid"], "--controllers: unknown 'pid'"),

@@ -287,7 +287,7 @@ def test_monitor_stops_with_the_reason(envelope, status, fragment):
     """The per-step monitor (one evaluation of the plant's sub-aircraft input) names what left the envelope."""
     from ava_drake.params import load_assembly
     from ava_drake.scenarios import load_scenario
-    from ava_drake.simulation import run_simulation
+    from diagrams import run_simulation
 
     sc = load_scenario({"base": "large-attitude-error", "name": "tight", "envelope": envelope})
     r = run_simulation(load_assembly("prototype"), sc, duration=1.0)

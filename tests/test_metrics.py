@@ -1,4 +1,4 @@
-"""Tests of the run metrics, ``summarize()`` and ``settling_time()`` (ava_drake.simulation), on which the
+"""Tests of the run metrics, ``summarize_run()`` and ``settling_time()`` (ava_drake.metrics), on which the
 Figure 5 claims rest, on synthetic logs whose answers are derived by hand in each test.
 
 Rotations of a known angle are built with pydrake's AngleAxis (not the project's rotations module).
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from pydrake.common.eigen_geometry import AngleAxis
 
+from ava_drake.metrics import settling_time, summarize_run
 from ava_drake.params import load_assembly
 from ava_drake.scenarios import Failure
-from ava_drake.simulation import settling_time, summarize
 
 ASM = load_assembly("prototype")  # 3 sub-aircraft, node ids 1, 2, 3; cone 55 deg; thrust 1 .. 40 N
 CONE = math.radians(55.0)
@@ -122,7 +122,7 @@ def test_rms_of_a_sinusoid_over_whole_periods_is_a_over_sqrt2():
     t = np.arange(K) / (64 * f)
     pos = A * np.abs(np.sin(2 * np.pi * f * t))
     att = B * (1 + np.cos(2 * np.pi * f * t)) / 2
-    s = summarize(make_log(t, pos, att))
+    s = summarize_run(make_log(t, pos, att))
     assert s["samples"] == K
     assert s["pos_rms_m"] == pytest.approx(A / math.sqrt(2), rel=1e-9)
     assert s["pos_max_m"] == pytest.approx(A, rel=1e-12)
@@ -145,7 +145,7 @@ def test_last_20_percent_window_starts_at_floor_0_8_k():
     pos[80] = 0.5
     pos[81:] = 0.1
     att = np.radians(np.where(np.arange(K) >= 80, 2.0, 30.0))
-    s = summarize(make_log(t, pos, att))
+    s = summarize_run(make_log(t, pos, att))
     assert s["pos_rms_last20_m"] == pytest.approx(math.sqrt((0.25 + 20 * 0.01) / 21), rel=1e-12)
     assert s["pos_max_last20_m"] == pytest.approx(0.5, rel=1e-12)
     assert s["pos_rms_m"] == pytest.approx(math.sqrt((79 * 1 + 4.0 + 0.25 + 20 * 0.01) / 101), rel=1e-12)
@@ -163,7 +163,7 @@ def test_attitude_error_of_a_known_quaternion_angle():
     K = 60
     t = np.arange(K) * 0.05
     theta = np.radians(np.linspace(179.0, 1.0, K))
-    s = summarize(make_log(t, np.zeros(K), theta))
+    s = summarize_run(make_log(t, np.zeros(K), theta))
     assert s["att_max_deg"] == pytest.approx(179.0, abs=1e-5)
     assert s["att_final_deg"] == pytest.approx(1.0, abs=1e-5)
     assert s["att_rms_deg"] == pytest.approx(math.sqrt(np.mean(np.linspace(179.0, 1.0, K) ** 2)), abs=1e-5)
@@ -204,7 +204,7 @@ def limit_log() -> tuple[dict[str, np.ndarray], list[Failure]]:
 
 def test_cone_and_thrust_counts_on_a_constructed_log():
     log, failures = limit_log()
-    s = summarize(log, ASM, failures)
+    s = summarize_run(log, ASM, failures)
     assert s["cone_violation_samples"] == 20
     assert s["thrust_saturation_samples"] == 13
     assert s["max_tilt_deg"] == pytest.approx(60.0, rel=1e-12)
@@ -216,22 +216,22 @@ def test_a_failed_sub_aircraft_is_excluded_from_its_failure_time_on():
     89 deg (60..99); +50 thrust samples (0 N < 1 N); and the max tilt becomes its limp 89 deg. With the failure
     at 0.55 s instead of 0.50 (sample 55), samples 50..54 of sub 2 count again: +5 cone, +5 thrust."""
     log, _ = limit_log()
-    s = summarize(log, ASM, [])
+    s = summarize_run(log, ASM, [])
     assert s["cone_violation_samples"] == 20 + 10 + 40
     assert s["thrust_saturation_samples"] == 13 + 50
     assert s["max_tilt_deg"] == pytest.approx(89.0, rel=1e-12)
-    s = summarize(log, ASM, [Failure(node_id=3, time=0.55)])
+    s = summarize_run(log, ASM, [Failure(node_id=3, time=0.55)])
     assert s["cone_violation_samples"] == 20 + 5
     assert s["thrust_saturation_samples"] == 13 + 5
     # a failure of node 1 (index 0) at 0.0 s removes sub 0 entirely: its 10 cone and 5 thrust samples go
-    s = summarize(log, ASM, [Failure(node_id=1, time=0.0), Failure(node_id=3, time=0.5)])
+    s = summarize_run(log, ASM, [Failure(node_id=1, time=0.0), Failure(node_id=3, time=0.5)])
     assert s["cone_violation_samples"] == 10
     assert s["thrust_saturation_samples"] == 8
 
 
 def test_without_an_assembly_no_limit_counts_and_the_max_tilt_over_all():
     log, _ = limit_log()
-    s = summarize(log)
+    s = summarize_run(log)
     assert "cone_violation_samples" not in s and "thrust_saturation_samples" not in s
     assert s["max_tilt_deg"] == pytest.approx(89.0, rel=1e-12)
 
@@ -242,4 +242,4 @@ def test_nan_in_a_log_is_a_clear_error_not_a_silent_nan():
     log = make_log(t, np.full(K, 0.1), np.full(K, 0.1))
     log["p0"][30] = np.nan
     with pytest.raises(ValueError, match="NaN|non-finite"):
-        summarize(log)
+        summarize_run(log)

@@ -11,11 +11,12 @@ from scipy.integrate import solve_ivp
 from scipy.spatial.transform import Rotation
 
 from ava_drake import eom
+from ava_drake.metrics import summarize_run, tracking_errors
 from ava_drake.params import load_assembly
 from ava_drake.rotations import hat, rpy_to_rotmat
 from ava_drake.scenarios import load_scenario
-from ava_drake.simulation import ExitStatus, summarize, tracking_errors
 from ava_drake.systems.allocator import PseudoInverseAllocator
+from diagrams import ExitStatus
 from mpc import MpcConfig, MpcController, PayloadModel, load_mpc_config
 from mpc.config import MpcConfigError
 
@@ -502,7 +503,7 @@ def test_mpc_is_competent_on_the_nominal_model(scenario, duration):
     tight = load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_min": lo, "thrust_max": hi}})
     out = sum(1 for row in T_cmd for T in row if T < lo or T > hi)
     assert out > 0.4 * T_cmd.size  # measured 11507 (hover), half of the samples x sub-aircraft
-    assert summarize(mpc.log, tight)["thrust_saturation_samples"] == out
+    assert summarize_run(mpc.log, tight)["thrust_saturation_samples"] == out
 
 
 @pytest.mark.slow

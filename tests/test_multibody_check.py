@@ -427,33 +427,23 @@ def test_comparison_detects_a_wrong_model(name: str, wrong: str) -> None:
         assert err["w_WP_P"] > 100 * TOL_ANGULAR_VELOCITY, err
 
 
-def _simulation_module():
-    try:
-        import ava_drake.simulation as simulation
-    except ModuleNotFoundError as e:
-        if e.name == "ava_drake.simulation":
-            pytest.skip("ava_drake.simulation (DEFAULT_INTEGRATOR, configure_integrator) does not exist yet")
-        raise
-    return simulation
-
-
 @pytest.mark.parametrize("name", ASSEMBLIES)
 def test_default_integrator_settings_keep_the_plant_accurate(name: str) -> None:
-    simulation = _simulation_module()
-    settings = dict(simulation.DEFAULT_INTEGRATOR)
+    """The run loop's ``DEFAULT_SIMULATOR_CONFIG`` (Drake's SimulatorConfig, applied as ``ava sim`` applies it)."""
+    from pydrake.systems.analysis import ApplySimulatorConfig
+
+    from diagrams.run import DEFAULT_SIMULATOR_CONFIG as config
 
     def configure(sim: Simulator) -> None:
-        simulation.configure_integrator(sim)
+        ApplySimulatorConfig(config, sim)
         sim.Initialize()
 
     default, sim = run_reduced(_assembly(name), configure=configure)
     integ = sim.get_integrator()
-    if "accuracy" in settings and not integ.get_fixed_step_mode():
-        assert integ.get_target_accuracy() == pytest.approx(settings["accuracy"])
-    if "fixed_step" in settings:
-        assert integ.get_fixed_step_mode() == bool(settings["fixed_step"])
-    if "max_step" in settings:
-        assert integ.get_maximum_step_size() == pytest.approx(settings["max_step"])
+    assert config.integration_scheme == "runge_kutta3" and not config.use_error_control
+    assert integ.get_fixed_step_mode()
+    assert integ.get_maximum_step_size() == pytest.approx(1.0 / 512.0, abs=0)
+    settings = f"{config.integration_scheme}, fixed step {config.max_step_size:g} s"
     err = max_errors(_reduced_tight(name), default)
     print(f"\n{name}, defaults {settings}: " + ", ".join(f"{k} {v:.2e}" for k, v in err.items()))
     for k, v in err.items():

@@ -51,7 +51,7 @@ def test_reliability_plot(tmp_path):
 
 
 def test_ava_faults_reports_margins_and_reliability(capsys, tmp_path):
-    from ava_drake.cli import main
+    from ava_app.cli import main
 
     assert main(["faults", "--assembly", str(ASSEMBLIES / "tetra4.yaml"), "--plot", str(tmp_path / "r.png")]) == 0
     out = capsys.readouterr().out.splitlines()

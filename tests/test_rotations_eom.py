@@ -553,7 +553,7 @@ def test_scalar_equations_of_motion_match_the_generic_ones():
 
 @pytest.mark.parametrize("n", [3, 7])
 def test_scalar_wrench_matches_eqs_4_5(n):
-    from ava_drake.bench import ring_assembly
+    from ava_app.bench import ring_assembly
 
     asm = ring_assembly(n)
     R = quat_to_rotmat(_quats(1)[0])

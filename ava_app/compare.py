@@ -16,7 +16,6 @@ so the runs differ only in the payload controller, and writes into ``out``:
 from __future__ import annotations
 
 import csv
-import math
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -24,11 +23,12 @@ from typing import Any
 
 import numpy as np
 
-from .errors import AvaInputError
-from .params import Assembly
-from .plotting import plot_error_comparison, plot_tracking, tracking_errors
-from .scenarios import Scenario, load_scenario
-from .simulation import SimResult, run_simulation, save_log
+from ava_drake.errors import AvaInputError
+from ava_drake.metrics import comparison_metrics
+from ava_drake.params import Assembly
+from ava_drake.plotting import plot_error_comparison, plot_tracking
+from ava_drake.scenarios import Scenario, load_scenario
+from diagrams import SimResult, run_simulation, save_log
 
 DEFAULT_SCENARIOS = ("hover", "independent-6d", "hover-uncertain")
 METRICS = (
@@ -57,39 +57,18 @@ def seeded(scenario: Scenario, seed: int) -> Scenario:
     )
 
 
-def steady_start(duration: float) -> float:
-    """Where the 'steady' part of a run starts: 10 s, or half the run if shorter (s)."""
-    return min(10.0, 0.5 * duration)
-
-
 def run_metrics(result: SimResult) -> dict[str, Any]:
-    """The comparison's figures for one run (computed from its log and its controller)."""
-    log = result.log
-    t = log["t"]
-    e_p, e_R = tracking_errors(log)
-    steady = t >= steady_start(result.sim_time)
-    T = log["thrust"]
-    ctrl = result.ava.controller  # type: ignore[attr-defined]
-    times = np.asarray(getattr(ctrl, "step_times", []) or [np.nan])
-
-    def rms(x: np.ndarray) -> float:
-        return float(np.sqrt(np.mean(x * x))) if len(x) else math.nan
-
+    """The comparison's figures for one run (:func:`ava_drake.metrics.comparison_metrics` of its log)."""
+    ctrl = result.ava.controller
     return {
         "status": result.status.name,
-        "pos_rms_m": rms(e_p),
-        "pos_max_m": float(e_p.max()),
-        "pos_rms_steady_m": rms(e_p[steady]),
-        "att_rms_deg": rms(e_R),
-        "att_max_deg": float(e_R.max()),
-        "att_rms_steady_deg": rms(e_R[steady]),
-        "thrust_mean_N": float(T.sum(axis=1).mean()),
-        "thrust_dev_rms_N": rms((T - T.mean(axis=0)).ravel()),
-        "cone_violations": int(result.summary.get("cone_violation_samples", 0)),
-        "thrust_saturations": int(result.summary.get("thrust_saturation_samples", 0)),
-        "compute_median_ms": float(np.median(times) * 1e3),
-        "compute_p99_ms": float(np.percentile(times, 99) * 1e3),
-        "fallbacks": int(getattr(ctrl, "fallbacks", 0)),
+        **comparison_metrics(
+            result.log,
+            result.summary,
+            result.sim_time,
+            getattr(ctrl, "step_times", []),
+            int(getattr(ctrl, "fallbacks", 0)),
+        ),
     }
 
 

@@ -30,9 +30,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
-from .errors import AvaInputError
-from .params import Assembly, AssemblyError, load_assembly
+from ava_drake.errors import AvaInputError
+from ava_drake.params import Assembly, AssemblyError, load_assembly
+from ava_drake.rotations import rpy_to_rotmat
+from ava_drake.scenarios import load_scenario
+from diagrams import DEFAULT_SIMULATOR_CONFIG, build_diagram, run_diagram, run_simulation
+from hardware_interface.bridge import TelemetryStore
+from hardware_interface.protocol import Codec
+from mpc import MpcController, load_mpc_config
 
 # name: (target, "min" | "max", unit, why)
 TARGETS: dict[str, tuple[float, str, str, str]] = {
@@ -96,8 +104,6 @@ def ratio(name: str, value: float) -> tuple[float, bool]:
 
 def closed_loop(n: int, duration: float, scenario: str = "hover") -> dict[str, Any]:
     """One TLC run of ``scenario`` on :func:`ring_assembly` ``(n)``: RTF, cost, TLC step times."""
-    from .scenarios import load_scenario
-    from .simulation import run_simulation
 
     asm = ring_assembly(n)
     t0 = time.perf_counter()
@@ -129,10 +135,6 @@ def callback_floor(n: int, duration: float = 2.0) -> dict[str, Any]:
     nothing (like the PX4 controllers), integrated with the project's integrator (RK3, 1/512 s). No
     controller, allocator, recorder or monitor: the real loop can only be slower.
     """
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
-
-    from .simulation import configure_integrator
 
     class Continuous(LeafSystem):
         def __init__(self, size: int):
@@ -155,7 +157,7 @@ def callback_floor(n: int, duration: float = 2.0) -> dict[str, Any]:
         b.AddSystem(Continuous(7))
         b.AddSystem(Periodic())
     sim = Simulator(b.Build())
-    configure_integrator(sim)
+    ApplySimulatorConfig(DEFAULT_SIMULATOR_CONFIG, sim)
     sim.Initialize()
     t0 = time.perf_counter()
     sim.AdvanceTo(duration)
@@ -172,16 +174,12 @@ def scaling_exponent(ns: list[int], costs: list[float]) -> float:
 
 def profile_closed_loop(n: int = 3, duration: float = 1.0, top: int = 15) -> dict[str, Any]:
     """cProfile of the closed loop (build excluded): time per file and the top functions by own time."""
-    from diagrams import build_diagram
-
-    from .scenarios import load_scenario
-    from .simulation import _run
 
     sc = load_scenario("hover").with_duration(duration)
     ava = build_diagram(ring_assembly(n), sc)
     prof = cProfile.Profile()
     prof.enable()
-    _run(ava, sc, None, 0.0, None, 0.5)
+    run_diagram(ava)
     prof.disable()
     st = pstats.Stats(prof, stream=io.StringIO())
     total = sum(v[2] for v in st.stats.values())  # type: ignore[attr-defined]
@@ -209,10 +207,6 @@ def profile_closed_loop(n: int = 3, duration: float = 1.0, top: int = 15) -> dic
 
 def mpc_steps(steps: int = 200) -> dict[str, Any]:
     """MPC step times driven by the payload states of a closed-loop TLC run on independent-6d."""
-    from mpc import MpcController, load_mpc_config
-
-    from .scenarios import load_scenario
-    from .simulation import run_simulation
 
     cfg = load_mpc_config()
     asm = load_assembly("prototype")
@@ -242,9 +236,6 @@ def mpc_steps(steps: int = 200) -> dict[str, Any]:
 
 def can_throughput(frames: int = 20000) -> dict[str, float]:
     """Encode + decode round trips per second, per Swarmlink message type (prototype codec)."""
-    from hardware_interface.protocol import Codec
-
-    from .rotations import rpy_to_rotmat
 
     codec = Codec(load_assembly("prototype"))
     R = rpy_to_rotmat(np.array([0.1, -0.2, 0.3]))
@@ -267,10 +258,6 @@ def setpoint_latency(samples: int = 5000) -> np.ndarray:
     """Wall time (s) from a setpoint's encode + send until a node's non-blocking drain decoded it."""
     import can
 
-    from hardware_interface.protocol import Codec
-
-    from .rotations import rpy_to_rotmat
-
     codec = Codec(load_assembly("prototype"))
     ch = f"bench-latency-{id(codec)}"
     tx = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
@@ -292,11 +279,6 @@ def setpoint_latency(samples: int = 5000) -> np.ndarray:
 def telemetry_latency(samples: int = 2000) -> np.ndarray:
     """Wall time (s) from a node's telemetry send until the bridge's Notifier thread has stored it."""
     import can
-
-    from hardware_interface.bridge import TelemetryStore
-    from hardware_interface.protocol import Codec
-
-    from .rotations import rpy_to_rotmat
 
     codec = Codec(load_assembly("prototype"))
     ch = f"bench-notifier-{id(codec)}"

@@ -31,7 +31,12 @@ from typing import Any
 
 import numpy as np
 
-from .errors import AvaInputError
+from ava_drake.errors import AvaInputError
+from ava_drake.params import load_assembly
+from ava_drake.scenarios import load_scenario
+from diagrams import run_simulation
+
+from .compare import run_metrics, seeded
 
 UNCERTAINTY_SEED = 0x5EED  # the first entry of every uncertainty sample's seed sequence
 TIMING_COLUMNS = (
@@ -154,10 +159,6 @@ def apply_sample(scenario: Any, sample: dict[str, float]) -> Any:
 
 def run_one(spec: RunSpec) -> dict[str, Any]:
     """Fly one run; never raises: an exception or an early stop is a row with its reason."""
-    from .compare import run_metrics, seeded
-    from .params import load_assembly
-    from .scenarios import load_scenario
-    from .simulation import run_simulation
 
     sample = spec.uncertainty.sample(spec.seed)
     row: dict[str, Any] = {
@@ -313,7 +314,7 @@ SUMMARY_METRICS = (("pos_rms_m", "pos RMS (m)", ".4f"), ("att_rms_deg", "att RMS
                    ("pos_max_m", "pos max (m)", ".4f"), ("att_max_deg", "att max (deg)", ".3f"))  # fmt: skip
 
 
-def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def summarize_campaign(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (scenario, controller): runs, completed, failed, and median / p90 / max of the error metrics."""
     out = []
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}

@@ -32,11 +32,12 @@ from ava_drake.errors import AvaInputError
 from ava_drake.params import Assembly
 from ava_drake.scenarios import Scenario
 from ava_drake.state import PAYLOAD_STATE_SIZE
+from hardware_interface.bridge import CanBridge
+from hardware_interface.bus import FaultSpec, FaultyBus, SimClock, open_bus
+from hardware_interface.node import NodeEmulator
+from hardware_interface.protocol import Codec
 
-from .bridge import CanBridge
-from .bus import FaultSpec, FaultyBus, SimClock, open_bus
-from .node import NodeEmulator
-from .protocol import Codec
+from .plants import PlantPorts, add_simulated_plant
 
 
 class PayloadStateSource(LeafSystem):
@@ -107,7 +108,6 @@ def add_can_plant(
     simulation's error; 1/256 s and the FMU at 1/512 s gave 1.24x. At 1/256 s a node costs 3
     frames a period: 37 % bus load for n = 3 at 1 Mbit/s (``ava can busload --rate 256``).
     """
-    from diagrams.builder import PlantPorts, add_simulated_plant
 
     codec = Codec(asm, role="central")
     node_codec = Codec(asm, role="node")

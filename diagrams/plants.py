@@ -1,0 +1,113 @@
+"""The plant sides the builder can wire: their port bundle (``PlantPorts``) and the simulated plant.
+
+``add_simulated_plant`` is the paper's Figure 3 below the allocator: per sub-aircraft a PX4 attitude
+controller and attitude dynamics (eq. 3), and the payload dynamics (eqs. 1-2, 4-5). The CAN plant
+(``diagrams.can_plant``) reuses it for the emulated nodes' side in SIL.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pydrake.systems.framework import DiagramBuilder, InputPort, OutputPort
+from pydrake.systems.primitives import Demultiplexer, Multiplexer
+
+from ava_drake.errors import AvaInputError
+from ava_drake.params import Assembly
+from ava_drake.rotations import quat_to_rotmat, rotmat_to_quat
+from ava_drake.scenarios import Scenario
+from ava_drake.state import Q, sub_state
+from ava_drake.systems import (
+    DisturbanceSource,
+    PayloadDynamics,
+    Px4AttitudeController,
+    SubAircraftAttitudeDynamics,
+)
+
+
+@dataclass
+class PlantPorts:
+    """What a plant side offers the controller side (and the recorder/visualiser)."""
+
+    attitude_command: InputPort  # 4n: q_WB_d per sub-aircraft
+    thrust_command: InputPort  # n: T_i, N
+    payload_state: OutputPort  # 13: the payload state the controller side measures
+    sub_states: OutputPort | None = None  # 7n, when the plant exposes them
+    thrust: OutputPort | None = None  # n, applied thrust, N
+    torque: OutputPort | None = None  # 3n, applied torques, N·m
+    systems: dict[str, Any] = field(default_factory=dict)
+    true_payload_state: OutputPort | None = None  # 13: the plant's own state when it differs from payload_state
+    closers: list[Callable[[], None]] = field(default_factory=list)  # called by AvaDiagram.close()
+    link_health: OutputPort | None = None  # n: 1 while a node's telemetry is fresh (the CAN bridge)
+
+
+def initial_sub_states(assembly: Assembly, payload_state: np.ndarray) -> list[np.ndarray]:
+    """Each quadrotor starts level with the platform, at its heading, at rest."""
+    R_WP = quat_to_rotmat(payload_state[Q])
+    out = []
+    for s in assembly.subs:
+        c, si = np.cos(s.heading), np.sin(s.heading)
+        Rz = np.array([[c, -si, 0.0], [si, c, 0.0], [0.0, 0.0, 1.0]])
+        out.append(sub_state(rotmat_to_quat(R_WP @ Rz), np.zeros(3)))
+    return out
+
+
+def add_simulated_plant(
+    builder: DiagramBuilder, asm: Assembly, scenario: Scenario, external_setpoints: bool = False, **options: Any
+) -> PlantPorts:
+    """The simulated plant: PX4 attitude controllers, sub-aircraft dynamics, payload dynamics.
+
+    With ``external_setpoints`` the PX4 controllers' ``attitude_setpoint`` / ``thrust_setpoint``
+    inputs are left for the caller to connect (the CAN plant's emulated nodes drive them) and
+    the returned command ports are None.
+    """
+    if options:
+        raise AvaInputError(f"plant 'sim' takes no options; got {sorted(options)}")
+    n = asm.n
+    x0 = scenario.initial_payload_state()
+    payload = builder.AddNamedSystem("payload_dynamics", PayloadDynamics(asm, x0, joint_stops=scenario.joint_stops))
+    if not external_setpoints:
+        att_demux = builder.AddNamedSystem("attitude_command_demux", Demultiplexer(4 * n, 4))
+        thr_demux = builder.AddNamedSystem("thrust_command_demux", Demultiplexer(n, 1))
+    sub_mux = builder.AddNamedSystem("sub_states_mux", Multiplexer([7] * n))
+    thrust_mux = builder.AddNamedSystem("thrust_mux", Multiplexer([1] * n))
+    torque_mux = builder.AddNamedSystem("torque_mux", Multiplexer([3] * n))
+    dist = None
+    if scenario.disturbance.active:
+        dist = builder.AddNamedSystem("disturbance", DisturbanceSource(scenario.disturbance, n))
+        builder.Connect(dist.GetOutputPort("disturbance_wrench"), payload.GetInputPort("disturbance_wrench"))
+        sub_dist_demux = builder.AddNamedSystem("sub_disturbance_demux", Demultiplexer(3 * n, 3))
+        builder.Connect(dist.GetOutputPort("sub_disturbance"), sub_dist_demux.get_input_port(0))
+    subs, ctrls = [], []
+    for i, xs0 in enumerate(initial_sub_states(asm, x0)):
+        dyn = builder.AddNamedSystem(f"sub{i}_attitude_dynamics", SubAircraftAttitudeDynamics(asm, i, xs0))
+        fail = [f.time for f in scenario.failures if f.node_id == asm.subs[i].node_id]
+        ctl = builder.AddNamedSystem(
+            f"sub{i}_attitude_controller", Px4AttitudeController(asm, i, fail_time=min(fail) if fail else None)
+        )
+        if not external_setpoints:
+            builder.Connect(att_demux.get_output_port(i), ctl.GetInputPort("attitude_setpoint"))
+            builder.Connect(thr_demux.get_output_port(i), ctl.GetInputPort("thrust_setpoint"))
+        builder.Connect(dyn.GetOutputPort("sub_state"), ctl.GetInputPort("sub_state"))
+        builder.Connect(ctl.GetOutputPort("torque"), dyn.GetInputPort("torque"))
+        builder.Connect(dyn.GetOutputPort("sub_state"), sub_mux.get_input_port(i))
+        builder.Connect(ctl.GetOutputPort("thrust"), thrust_mux.get_input_port(i))
+        builder.Connect(ctl.GetOutputPort("torque"), torque_mux.get_input_port(i))
+        if dist is not None:
+            builder.Connect(sub_dist_demux.get_output_port(i), dyn.GetInputPort("disturbance"))
+        subs.append(dyn)
+        ctrls.append(ctl)
+    builder.Connect(sub_mux.get_output_port(0), payload.GetInputPort("sub_states"))
+    builder.Connect(thrust_mux.get_output_port(0), payload.GetInputPort("thrust"))
+    return PlantPorts(
+        attitude_command=None if external_setpoints else att_demux.get_input_port(0),
+        thrust_command=None if external_setpoints else thr_demux.get_input_port(0),
+        payload_state=payload.GetOutputPort("payload_state"),
+        sub_states=sub_mux.get_output_port(0),
+        thrust=thrust_mux.get_output_port(0),
+        torque=torque_mux.get_output_port(0),
+        systems={"payload": payload, "sub_dynamics": subs, "sub_controllers": ctrls, "disturbance": dist},
+    )

@@ -1,0 +1,236 @@
+"""The run loop: simulator settings, exit conditions, the run's result.
+
+Default simulator settings (``DEFAULT_SIMULATOR_CONFIG``, Drake's own ``SimulatorConfig`` applied with
+``ApplySimulatorConfig``): RK3 in fixed-step mode with steps of 1/512 s (the prototype's PX4 rate-loop
+period). The plant's inputs are zero-order holds that change only at discrete events, where the simulator
+stops anyway, so every step integrates a smooth ODE. Measured: against an error-controlled RK5 at accuracy
+1e-10 the open-loop plant differs by at most 3.7e-8 over 2 s (``tests/test_multibody_check.py``); in closed
+loop (independent-6d, 4 s) RK3 fixed and error-controlled RK3 at 1e-8 give the same trajectory to 4e-10, at
+the same cost — the step is bounded by the 512 Hz events, not by the error control.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import Meshcat
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import Context, EventStatus
+
+from ava_drake.errors import AvaInputError, SimulationDiverged
+from ava_drake.metrics import summarize_run
+from ava_drake.params import Assembly
+from ava_drake.scenarios import Scenario
+
+from .builder import AvaDiagram, build_diagram
+
+DEFAULT_SIMULATOR_CONFIG = SimulatorConfig(
+    integration_scheme="runge_kutta3",
+    max_step_size=1.0 / 512.0,  # s, the prototype's PX4 rate-loop period
+    accuracy=1e-8,  # unused in fixed-step mode; the error-controlled variant's target
+    use_error_control=False,  # fixed steps
+    target_realtime_rate=0.0,  # as fast as possible
+)
+
+
+_CONFIG_FIELDS = (
+    "integration_scheme",
+    "max_step_size",
+    "accuracy",
+    "use_error_control",
+    "start_time",
+    "target_realtime_rate",
+    "publish_every_time_step",
+)
+
+
+def simulator_config(realtime_rate: float = 0.0, **changes: object) -> SimulatorConfig:
+    """``DEFAULT_SIMULATOR_CONFIG`` with ``target_realtime_rate`` and any other SimulatorConfig field changed."""
+    unknown = set(changes) - set(_CONFIG_FIELDS)
+    if unknown:
+        raise AvaInputError(f"unknown simulator setting(s) {sorted(unknown)}; SimulatorConfig has {_CONFIG_FIELDS}")
+    fields = {k: getattr(DEFAULT_SIMULATOR_CONFIG, k) for k in _CONFIG_FIELDS}
+    fields.update(changes, target_realtime_rate=realtime_rate)
+    return SimulatorConfig(**fields)
+
+
+class ExitStatus(enum.Enum):
+    """Why a run ended (after RotorPy's ExitStatus)."""
+
+    COMPLETE = "completed the requested duration"
+    NONFINITE_STATE = "the state became NaN or infinite"
+    POSITION_RUNAWAY = "the position error exceeded the scenario's envelope"
+    ANGULAR_RATE_RUNAWAY = "the payload angular rate exceeded the scenario's envelope"
+    SUB_RATE_RUNAWAY = "a sub-aircraft's angular rate exceeded the scenario's envelope"
+
+
+@dataclass
+class SimResult:
+    """One run: its log (README, "The log"), summary (:func:`ava_drake.metrics.summarize_run` plus timing),
+    why it ended, and the diagram it ran (its systems hold the controller's statistics)."""
+
+    log: dict[str, np.ndarray]
+    summary: dict[str, object]
+    status: ExitStatus
+    message: str
+    wall_time: float  # s
+    sim_time: float  # s
+    ava: AvaDiagram
+    can: dict[str, object] | None = None  # the CAN bus statistics of a SIL run (ava_app.sil.run_sil)
+
+    @property
+    def ok(self) -> bool:
+        return self.status is ExitStatus.COMPLETE
+
+
+class _Monitor:
+    """Checks the envelope at every simulator step; stops the run with a reason.
+
+    Called once per integration step, so it keeps the subsystem contexts it reads (they live as
+    long as the root context) and reads the reference from the reference system's output port,
+    whose cached value the recorder and the controller share at that time.
+    """
+
+    def __init__(self, ava: AvaDiagram):
+        self.ava = ava
+        env = ava.scenario.envelope
+        self.max_pos, self.max_w, self.max_sub = env.max_position_error, env.max_angular_rate, env.max_sub_rate
+        self.payload = ava.plant.systems.get("payload")
+        self.subs = ava.plant.systems.get("sub_dynamics", [])
+        self.traj = ava.scenario.trajectory
+        reference = getattr(ava, "reference", None)
+        self._ref_port = reference.GetOutputPort("reference") if reference is not None else None
+        self._root = None
+        self.status = ExitStatus.COMPLETE
+        self.message = ""
+
+    def _bind(self, root: Context) -> None:
+        self._root = root
+        self._payload_ctx = self.payload.GetMyContextFromRoot(root)
+        self._sub_ctxs = [s.GetMyContextFromRoot(root) for s in self.subs]
+        self._ref_ctx = self.ava.reference.GetMyContextFromRoot(root) if self._ref_port is not None else None
+        # the sim plant's payload reads every sub-aircraft state through one input (a C++ multiplexer)
+        port = self.payload.GetInputPort("sub_states") if self.payload.HasInputPort("sub_states") else None
+        self._subs_port = port if port is not None and self.subs and port.HasValue(self._payload_ctx) else None
+
+    def _stop(self, root: Context, status: ExitStatus, detail: str) -> EventStatus:
+        t = root.get_time()
+        self.status = status
+        self.message = f"run stopped at t = {t:.3f} s: {status.value} ({detail})"
+        return EventStatus.ReachedTermination(self.ava.diagram, self.message)
+
+    def __call__(self, root: Context) -> EventStatus:
+        if self.payload is None:
+            return EventStatus.Succeeded()
+        if root is not self._root:
+            self._bind(root)
+        x = self._payload_ctx.get_continuous_state_vector().CopyToVector().tolist()
+        if not all(map(math.isfinite, x)):
+            return self._stop(root, ExitStatus.NONFINITE_STATE, "payload state")
+        if self._ref_port is not None:
+            p_d = self._ref_port.Eval(self._ref_ctx)[0:3].tolist()
+        else:
+            p_d = self.traj.position(root.get_time()).tolist()
+        e = math.sqrt((x[0] - p_d[0]) ** 2 + (x[1] - p_d[1]) ** 2 + (x[2] - p_d[2]) ** 2)
+        if e > self.max_pos:
+            return self._stop(root, ExitStatus.POSITION_RUNAWAY, f"|e_p| = {e:.2f} m > {self.max_pos:g} m")
+        w = math.sqrt(x[10] ** 2 + x[11] ** 2 + x[12] ** 2)
+        if w > self.max_w:
+            return self._stop(root, ExitStatus.ANGULAR_RATE_RUNAWAY, f"|w_0| = {w:.2f} rad/s > {self.max_w:g} rad/s")
+        if self._subs_port is not None:  # all sub-aircraft in one evaluation of the plant's own input
+            xs = self._subs_port.Eval(self._payload_ctx).reshape(-1, 7)
+            if not math.isfinite(float(xs.sum())):
+                i = int(np.flatnonzero(~np.isfinite(xs).all(axis=1))[0])
+                return self._stop(root, ExitStatus.NONFINITE_STATE, f"sub-aircraft {i + 1} state")
+            ws = np.sqrt((xs[:, 4:7] ** 2).sum(axis=1))
+            if float(ws.max()) > self.max_sub:
+                i = int(np.argmax(ws > self.max_sub))
+                detail = f"sub-aircraft {i + 1}: |w| = {ws[i]:.1f} rad/s > {self.max_sub:g}"
+                return self._stop(root, ExitStatus.SUB_RATE_RUNAWAY, detail)
+            return EventStatus.Succeeded()
+        for i, ctx in enumerate(self._sub_ctxs):
+            xs = ctx.get_continuous_state_vector().CopyToVector().tolist()
+            if not all(map(math.isfinite, xs)):
+                return self._stop(root, ExitStatus.NONFINITE_STATE, f"sub-aircraft {i + 1} state")
+            ws = math.sqrt(xs[4] ** 2 + xs[5] ** 2 + xs[6] ** 2)
+            if ws > self.max_sub:
+                return self._stop(
+                    root, ExitStatus.SUB_RATE_RUNAWAY, f"sub-aircraft {i + 1}: |w| = {ws:.1f} rad/s > {self.max_sub:g}"
+                )
+        return EventStatus.Succeeded()
+
+
+def run_simulation(
+    assembly: Assembly,
+    scenario: Scenario,
+    controller: str = "tlc",
+    plant: str = "sim",
+    *,
+    duration: float | None = None,
+    meshcat: Meshcat | None = None,
+    realtime_rate: float = 0.0,
+    config: SimulatorConfig | None = None,
+    progress: Callable[[float, float], None] | None = None,
+    chunk: float = 0.5,
+    plant_options: dict | None = None,
+    allocator: str = "pinv",
+) -> SimResult:
+    """Build and run the closed loop; never raises for a diverging run (see ``status``).
+
+    ``config`` replaces ``DEFAULT_SIMULATOR_CONFIG`` (its ``target_realtime_rate`` is then ``config``'s own);
+    otherwise ``realtime_rate`` sets the pace (0: as fast as possible, 1: real time, for ``--meshcat``).
+    """
+    if duration is not None:
+        scenario = scenario.with_duration(duration)
+    ava = build_diagram(
+        assembly, scenario, controller, plant, meshcat, plant_options=plant_options, allocator=allocator
+    )
+    try:
+        return run_diagram(ava, config or simulator_config(realtime_rate), progress, chunk)
+    finally:
+        ava.close()
+
+
+def run_diagram(
+    ava: AvaDiagram,
+    config: SimulatorConfig = DEFAULT_SIMULATOR_CONFIG,
+    progress: Callable[[float, float], None] | None = None,
+    chunk: float = 0.5,
+) -> SimResult:
+    """Simulate a built diagram over its scenario's duration, checking the envelope at every step."""
+    scenario = ava.scenario
+    sim = Simulator(ava.diagram)
+    ApplySimulatorConfig(config, sim)
+    monitor = _Monitor(ava)
+    sim.set_monitor(monitor)
+    T = scenario.duration
+    wall0 = time.perf_counter()
+    sim.Initialize()
+    t = 0.0
+    while t < T - 1e-12:
+        t_next = min(T, t + chunk)
+        status = sim.AdvanceTo(t_next)
+        t = sim.get_context().get_time()
+        if progress is not None:
+            progress(t, T)
+        if monitor.status is not ExitStatus.COMPLETE or status.reason() != status.reason().kReachedBoundaryTime:
+            break
+    wall = time.perf_counter() - wall0
+    log = ava.recorder.log() if ava.recorder is not None else {}
+    summary: dict[str, object] = dict(summarize_run(log, ava.plant_assembly, scenario.failures)) if log else {}
+    summary.update({"wall_time_s": wall, "sim_time_s": t, "realtime_factor": t / wall if wall > 0 else math.inf})
+    summary["status"] = monitor.status.name
+    msg = monitor.message or f"completed {t:.2f} s"
+    return SimResult(log, summary, monitor.status, msg, wall, t, ava)
+
+
+def raise_if_diverged(result: SimResult) -> SimResult:
+    """Raise :class:`SimulationDiverged` if the run stopped early."""
+    if not result.ok:
+        raise SimulationDiverged(result.status, result.message, result.sim_time)
+    return result
