@@ -415,3 +415,40 @@ def test_ctrl_c_before_the_run_starts_is_one_line_exit_130(monkeypatch, capsys, 
     monkeypatch.setattr(cli, "build_parser", broken)
     with pytest.raises(ImportError, match="no module named pydrake"):
         cli.main(["sim"])
+
+
+# --------------------------------------------------------------------------- help and exit codes
+
+SUBCOMMANDS = ("sim", "compare", "campaign", "bench", "faults", "can")
+
+
+def test_help_lists_every_subcommand_and_the_exit_codes(ava):
+    proc = ava(["--help"])
+    assert proc.returncode == 0, proc.stderr
+    listed = tuple(re.findall(r"^ {4}([a-z]+) {2,}\S", proc.stdout, re.M))  # the COMMAND table's rows
+    assert listed == SUBCOMMANDS, proc.stdout
+    text = " ".join(proc.stdout.split())  # argparse wraps the epilog
+    assert "exit codes: 0 done; 2 bad input" in text and "3 a run diverged or left its envelope" in text
+
+
+@pytest.mark.parametrize(
+    "words", [[c] for c in SUBCOMMANDS] + [["can", "busload"], ["can", "sil"], ["can", "dbc"]], ids=" ".join
+)
+def test_each_subcommand_help_works(ava, words):
+    proc = ava([*words, "--help"])
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith(f"usage: ava {' '.join(words)}"), proc.stdout[:200]
+    assert "--" in proc.stdout and proc.stderr == ""
+
+
+def test_a_run_that_leaves_its_envelope_exits_3_with_one_line(ava, tmp_path):
+    """large-attitude-error starts 0.99 m from its reference; an envelope of 0.1 m stops it at the first step:
+    exit 3 (not 2: the input was valid), the reason on one line, the summary of what did run on stdout."""
+    sc = _write(tmp_path, "tight.yaml", "base: large-attitude-error\nenvelope:\n  max_position_error: 0.1\n")
+    proc = ava(["sim", "--scenario", str(sc), "--quiet"])
+    assert proc.returncode == 3, (proc.stdout, proc.stderr)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("ava: error: run stopped at t = 0.00"), lines[0]
+    assert "the position error exceeded the scenario's envelope (|e_p| = 0.99 m > 0.1 m)" in lines[0]
+    assert "Traceback" not in proc.stderr
