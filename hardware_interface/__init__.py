@@ -4,6 +4,7 @@
 - ``bridge``: the central side as a Drake system (``CanBridge``);
 - ``node``: an emulated PX4 quadrotor behind a bus node (``NodeEmulator``);
 - ``bus``: opening a python-can bus, the simulation clock, the fault injector (``FaultyBus``);
-- ``plant``: ``plant="can"`` for the diagram builder (SIL, or hardware with a ``PayloadStateSource``);
-- ``sil``: ``ava can sil`` / ``ava can dbc``; ``busload``: ``ava can busload``.
+- ``busload``: frame timing and the bus load of this protocol's schedule.
+
+``plant="can"`` is wired by ``diagrams.can_plant``; ``ava can ...`` lives in ``ava_app``.
 """
