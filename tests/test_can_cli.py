@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 
 import cantools
@@ -13,6 +12,7 @@ from pydrake.math import RotationMatrix
 
 from ava_app.cli import main
 from ava_drake.params import load_assembly
+from diagrams import load_log
 from hardware_interface.protocol import Codec
 
 PERIOD = 1.0 / 256.0  # s, the SIL's setpoint and telemetry period
@@ -66,9 +66,7 @@ def sil_log(tmp_path_factory) -> tuple[int, str, dict]:
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         code = main(["can", "sil", "--duration", "1", "--log", str(out)])
-    with np.load(out) as d:
-        log = {k: d[k] for k in d.files}
-    return code, buf.getvalue(), log
+    return code, buf.getvalue(), load_log(out)
 
 
 @pytest.mark.slow
@@ -84,7 +82,7 @@ def test_can_sil_writes_a_log_whose_numbers_add_up(sil_log):
     code, stdout, log = sil_log
     assert code == 0
     assert "prototype / hover / tlc over CAN: completed 1.00 s" in stdout
-    meta = json.loads(str(log["meta"]))
+    meta = log.meta
     assert meta["status"] == "COMPLETE" and meta["plant"] == "can"
     b = meta["can"]["bridge"]
     assert (b["sent"], b["send_errors"], b["send_retries_failed"]) == (770, 0, 0)
@@ -111,7 +109,7 @@ def test_can_sil_log_tracks_like_the_pure_simulation(sil_log):
     assert log["R_sub"].shape[1] == 3 and log["thrust"].shape == (512, 3)
     e_p = np.linalg.norm(log["p0"] - log["p0_ref"], axis=1)
     assert e_p[0] == pytest.approx(math.sqrt(0.06), abs=1e-9)
-    s = json.loads(str(log["meta"]))["summary"]
+    s = log.meta["summary"]
     assert s["pos_max_m"] == pytest.approx(e_p.max(), rel=1e-12)
     assert s["pos_rms_m"] == pytest.approx(np.sqrt(np.mean(e_p**2)), rel=1e-12)
     pure = cached_run("prototype", "hover", 1.0).summary

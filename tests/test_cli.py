@@ -10,7 +10,6 @@ would); the runs, the Meshcat server, Ctrl-C and bare ``ava`` run as a subproces
 from __future__ import annotations
 
 import base64
-import json
 import os
 import re
 import signal
@@ -26,6 +25,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from ava_drake.scenarios import builtin_scenarios
+from diagrams import load_log
 
 REPO = Path(__file__).parents[1]
 
@@ -138,7 +138,8 @@ def test_short_hover_run_writes_log_and_plot(tmp_path):
     assert plot.stat().st_size > 0
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
-    d = np.load(log)
+    f = load_log(log)
+    d = f.arrays
     K = d["t"].shape[0]
     assert abs(K - 256) <= 1  # 0.5 s at 1/512 s
     n = 3
@@ -157,13 +158,13 @@ def test_short_hover_run_writes_log_and_plot(tmp_path):
         "thrust_command": (K, n),
     }
     for key, shape in expected.items():
-        assert key in d.files, key
+        assert key in d, key
         assert d[key].shape == shape, (key, d[key].shape)
-    assert "params" in d.files
+    assert f.meta["controller"] == "tlc" and f.controller_params["payload_mass"] == 1.5
     np.testing.assert_allclose(np.diff(d["t"]), 1.0 / 512.0, rtol=0, atol=1e-12)
     assert d["t"][0] == 0.0
 
-    params = json.loads(str(d["params"]))
+    params = f.params
     assert params["payload_mass"] == 1.5
     assert params["gravity"] == 9.81
     assert np.array(params["attach_points"]).shape == (3, 3)
@@ -234,8 +235,9 @@ def test_sim_controller_mpc_flies_the_mpc(sim_runs):
     reference at t = 0), and it brings the 0.245 m / 10.7 deg initial error down within 1 s."""
     proc, log_path = sim_runs["mpc"]
     assert "prototype / hover / mpc: completed 1.00 s" in proc.stdout
-    log = dict(np.load(log_path))
-    assert json.loads(str(log["meta"]))["controller"] == "mpc"
+    f = load_log(log_path)
+    log = f.arrays
+    assert f.meta["controller"] == "mpc"
     s = _summary(proc.stdout)
     e_p, e_R = _errors(log)
     # the printed figures are the log's
@@ -247,7 +249,7 @@ def test_sim_controller_mpc_flies_the_mpc(sim_runs):
     assert e_R[-1] < 4.4  # measured 2.19 deg (from 10.7)
     assert s["attitude error, RMS / max (deg)"][0] < 12.0  # measured 6.04 deg
     # not the TLC: the TLC (the N+ run, same plant) commands a different wrench from the first step
-    tlc = dict(np.load(sim_runs["pinv"][1]))
+    tlc = load_log(sim_runs["pinv"][1]).arrays
     np.testing.assert_array_equal(tlc["p0"][0], log["p0"][0])
     dF = np.abs(tlc["wrench_command"][:, :3] - log["wrench_command"][:, :3]).max()
     assert dF > 1.0, dF  # measured 1.86 N (1.76 N at the first steps)
@@ -261,7 +263,7 @@ def test_sim_allocator_bounded_keeps_the_quadrotors_in_their_cones(sim_runs):
     (pinv, pinv_log), (bnd, bnd_log) = sim_runs["pinv"], sim_runs["bounded"]
     assert "prototype-cone6 / hover / tlc: completed 1.00 s" in bnd.stdout
     sp, sb = _summary(pinv.stdout), _summary(bnd.stdout)
-    lp, lb = dict(np.load(pinv_log)), dict(np.load(bnd_log))
+    lp, lb = load_log(pinv_log).arrays, load_log(bnd_log).arrays
     cone = np.radians(6.0)
     # N+: the count printed is the count in its log, and it is large
     assert sp["joint-cone violations (samples)"][0] == np.sum(lp["tilt"] > cone) > 100  # measured 217
@@ -297,7 +299,7 @@ def test_sim_html_is_a_meshcat_recording_of_the_run(sim_runs):
               for tr in a["clip"]["tracks"]}  # fmt: skip
     pos = tracks[("/ava/platform", ".position")]
     assert sorted(pos) == list(range(33))  # 1 s at 32 frames/s, both ends
-    log = dict(np.load(log_path))
+    log = load_log(log_path).arrays
     for k in range(32):  # the log's last sample is at 1 - 1/512 s
         np.testing.assert_allclose(pos[k], log["p0"][16 * k], rtol=0, atol=1e-9)  # h_c = 0: the COM
     np.testing.assert_allclose(pos[0], [0.2, -0.1, 0.9], atol=1e-12)  # hover.yaml's initial position

@@ -9,7 +9,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
-import json
 
 import numpy as np
 import pytest
@@ -17,6 +16,7 @@ import pytest
 from ava_app.compare import seeded
 from ava_drake.plotting import tracking_errors
 from ava_drake.scenarios import load_scenario
+from diagrams import load_log
 
 
 def observed_inputs(ava, times: np.ndarray) -> dict[str, np.ndarray | None]:
@@ -110,7 +110,7 @@ def test_report_numbers_are_recomputed_from_the_logs(compare_dir):
     out, _, _ = compare_dir
     rows = list(csv.DictReader((out / "results.csv").open()))
     for r in rows:
-        log = dict(np.load(out / "logs" / f"{r['scenario']}_seed{r['seed']}_{r['controller']}.npz"))
+        log = load_log(out / "logs" / f"{r['scenario']}_seed{r['seed']}_{r['controller']}.npz").arrays
         e_p, e_R = tracking_errors(log)
         assert float(r["pos_rms_m"]) == pytest.approx(np.sqrt(np.mean(e_p**2)), rel=1e-12)
         assert float(r["att_max_deg"]) == pytest.approx(e_R.max(), rel=1e-12)
@@ -126,12 +126,12 @@ def test_report_numbers_are_recomputed_from_the_logs(compare_dir):
 @pytest.mark.slow
 def test_both_controllers_see_identical_conditions(compare_dir):
     out, _, _ = compare_dir
-    a = dict(np.load(out / "logs" / "hover-wind_seed1_tlc.npz"))
-    b = dict(np.load(out / "logs" / "hover-wind_seed1_mpc.npz"))
+    fa, fb = load_log(out / "logs" / "hover-wind_seed1_tlc.npz"), load_log(out / "logs" / "hover-wind_seed1_mpc.npz")
+    a, b = fa.arrays, fb.arrays
     np.testing.assert_array_equal(a["t"], b["t"])
     np.testing.assert_array_equal(a["p0_ref"], b["p0_ref"])
     np.testing.assert_array_equal(a["p0"][0], b["p0"][0])  # same initial state
-    assert str(a["params"]) == str(b["params"])  # same plant
+    assert fa.params == fb.params  # same plant
     # seeds move the disturbance and the noise, and nothing else
     s0, s1 = load_scenario("hover-wind"), seeded(load_scenario("hover-wind"), 1)
     assert s1.disturbance.seed == s0.disturbance.seed + 1 and s1.noise.seed == s0.noise.seed + 1
@@ -155,10 +155,7 @@ def test_both_controllers_of_a_seed_get_the_same_seeds_disturbance_and_noise(com
         assert (a["disturbance_seed"], a["noise_seed"]) == (b["disturbance_seed"], b["noise_seed"]) == (7 + s, 11 + s)
         np.testing.assert_array_equal(a["disturbance"], b["disturbance"])
         np.testing.assert_array_equal(a["noise"], b["noise"])
-        metas = [
-            json.loads(str(np.load(out / "logs" / f"hover-wind_seed{s}_{c}.npz")["meta"]))["scenario"]
-            for c in ("tlc", "mpc")
-        ]
+        metas = [load_log(out / "logs" / f"hover-wind_seed{s}_{c}.npz").meta["scenario"] for c in ("tlc", "mpc")]
         assert metas[0]["disturbance"] == metas[1]["disturbance"] and metas[0]["noise"] == metas[1]["noise"]
         assert metas[0]["disturbance"]["seed"] == 7 + s and metas[0]["noise"]["seed"] == 11 + s
     # hover has neither: one seed, no disturbance source, no sensor noise, for both controllers
