@@ -4,6 +4,8 @@ Every rotation the project computes goes through here: thin wrappers around
 ``pydrake.math`` (RotationMatrix, RollPitchYaw) for conversions, and a few
 numpy kernels for the simulation hot path (quaternion products and the hat/vee
 maps), where constructing pydrake objects per call would cost more than the math.
+The frame change to PX4's NED/FRD is not here: it happens only at the CAN wire, in
+``hardware_interface/codec.py``.
 
 Conventions (``../shared/DESIGN.md`` §2): quaternions are (w, x, y, z) as in Drake;
 ``R_AB`` maps vectors expressed in B to vectors expressed in A; roll-pitch-yaw is
@@ -51,9 +53,6 @@ __all__ = [
     "quaternion_object",
     "hat_casadi",
     "cayley_casadi",
-    "enu_flu_to_ned_frd",
-    "ned_frd_to_enu_flu",
-    "flu_to_frd",
 ]
 
 
@@ -373,55 +372,3 @@ def cayley_casadi(w):  # noqa: ANN001, ANN201
 
     W = hat_casadi(w)
     return ca.DM.eye(3) + (4.0 / (4.0 + ca.dot(w, w))) * (W + 0.5 * ca.mtimes(W, W))
-
-
-# --------------------------------------------------------------------------- the hardware boundary (PX4 / CAN wire)
-
-# ENU -> NED swaps x and y and negates z; FLU -> FRD negates y and z (DESIGN.md §2, as MAVROS).
-_T_NED_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-_T_FRD_FLU = np.diag([1.0, -1.0, -1.0])
-
-
-def enu_flu_to_ned_frd(R_ENU_FLU: np.ndarray) -> np.ndarray:
-    """An attitude R (body FLU in world ENU) as PX4 sees it (body FRD in world NED)."""
-    return _T_NED_ENU @ R_ENU_FLU @ _T_FRD_FLU.T
-
-
-def ned_frd_to_enu_flu(R_NED_FRD: np.ndarray) -> np.ndarray:
-    """The inverse of :func:`enu_flu_to_ned_frd`."""
-    return _T_NED_ENU.T @ R_NED_FRD @ _T_FRD_FLU
-
-
-def flu_to_frd(v: np.ndarray) -> np.ndarray:
-    """A body vector (e.g. the angular velocity) from FLU to FRD; the map is its own inverse."""
-    return _T_FRD_FLU @ v
-
-
-def rpy_ned_frd_to_enu_flu(rpy_NED_FRD: np.ndarray) -> np.ndarray:
-    """R_ENU_FLU (body FLU in world ENU) of an attitude given as PX4 / the CAN wire give it: [roll, pitch,
-    yaw] in rad of R_NED_FRD (Drake's ``Rz Ry Rx``).
-
-    Equals ``ned_frd_to_enu_flu(rpy_to_rotmat(rpy))`` (tested) in closed form: about 1 µs instead of
-    pydrake's ~10 µs, for the CAN codec's decode path.
-    """
-    r, p, y = rpy_NED_FRD
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    # Rows of R_NED_FRD = Rz(y) Ry(p) Rx(r); ENU <- NED swaps rows 0 and 1 and negates row 2,
-    # FRD -> FLU negates columns 1 and 2.
-    return np.array(
-        [
-            [sy * cp, -(sy * sp * sr + cy * cr), -(sy * sp * cr - cy * sr)],
-            [cy * cp, -(cy * sp * sr - sy * cr), -(cy * sp * cr + sy * sr)],
-            [sp, cp * sr, cp * cr],
-        ]
-    )
-
-
-def enu_flu_to_rpy_ned_frd(R_ENU_FLU: np.ndarray) -> np.ndarray:
-    """[roll, pitch, yaw] in rad of R_NED_FRD (Drake's ``Rz Ry Rx``, as PX4 / the CAN wire take an
-    attitude) for an attitude R_ENU_FLU: ``rotmat_to_rpy(enu_flu_to_ned_frd(R))`` (tested) with the frame
-    change done by permuting entries instead of two matrix products. Drake extracts the angles."""
-    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = np.asarray(R_ENU_FLU, dtype=float).tolist()
-    # NED <- ENU swaps rows 0 and 1 and negates row 2; FLU -> FRD negates columns 1 and 2.
-    R_NED_FRD = np.array([[a10, -a11, -a12], [a00, -a01, -a02], [-a20, a21, a22]])
-    return RollPitchYaw(RotationMatrix(R_NED_FRD)).vector()

@@ -10,7 +10,7 @@ Usage: python benchmarks/can_bench.py [--frames 20000] [--json OUT.json]
   emulated node's non-blocking drain has decoded it, over python-can's virtual bus, and the
   Notifier path's latency from a telemetry send to the bridge's store (median, p99).
 
-The codec and latency measurements are ``ava_app.bench``'s (``ava bench`` reports them with targets).
+The codec and latency measurements are ``hardware_interface.bench``'s (``ava bench`` reports them with targets).
 """
 
 from __future__ import annotations
@@ -20,9 +20,10 @@ import json
 
 import numpy as np
 
-from ava_app.bench import can_throughput, setpoint_latency, telemetry_latency
 from ava_drake.params import load_assembly
-from hardware_interface.busload import max_nodes, swarmlink_load
+from hardware_interface.bench import can_throughput, setpoint_latency, telemetry_latency
+from hardware_interface.can_timing import max_nodes
+from hardware_interface.schedule import swarmlink_load
 
 
 def main() -> None:

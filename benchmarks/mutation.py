@@ -71,7 +71,7 @@ MODULES: dict[str, tuple[str, list[str]]] = {
     "px4": ("ava_drake/systems/px4.py", ["tests/test_px4.py", *NOT_SLOW]),
     # the 1e5-frame fuzz (8 s a run) and the throughput test (a timed bound) would make every mutant slow
     "protocol": (
-        "hardware_interface/protocol.py",
+        "hardware_interface/codec.py",
         ["tests/test_protocol.py", "-k", "not 1e5 and not are_fast", *NOT_SLOW],
     ),
     # "model" alone would also select test_mpc_is_competent_on_the_nominal_model (50 s of closed loop)

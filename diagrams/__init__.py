@@ -3,7 +3,8 @@
 - ``builder``: ``build_diagram`` and the registries ``CONTROLLERS``, ``PLANTS``;
 - ``plants``: ``PlantPorts`` and the simulated plant; ``can_plant``: ``plant="can"`` (SIL, or hardware);
 - ``run``: the run loop (``run_simulation``, ``run_diagram``, ``ExitStatus``, ``SimResult``);
-- ``logfile``: ``save_log`` / ``load_log``.
+- ``logfile``: ``save_log`` / ``load_log``;
+- ``bench``: the closed loop's speed figures (``ava bench``).
 """
 
 from .builder import CONTROLLERS, PLANTS, AvaDiagram, build_diagram

@@ -34,8 +34,8 @@ from ava_drake.scenarios import Scenario
 from ava_drake.state import PAYLOAD_STATE_SIZE
 from hardware_interface.bridge import CanBridge
 from hardware_interface.bus import FaultSpec, FaultyBus, SimClock, open_bus
+from hardware_interface.codec import Codec
 from hardware_interface.node import NodeEmulator
-from hardware_interface.protocol import Codec
 
 from .plants import PlantPorts, add_simulated_plant
 

@@ -1,10 +1,15 @@
 """The CAN bus to the PX4 sub-aircraft ("Swarmlink", python-can + cantools).
 
-- ``protocol``: the DBC-backed codec (29-bit IDs, NED/FRD on the wire, validation, counters);
+- ``ids``: frame IDs, message types and enums (``swarmlink.dbc`` holds the wire format);
+- ``errors``: the codec's errors (``ProtocolError`` and its subclasses);
+- ``messages``: the decoded messages (``Setpoint``, ``ArmMode``, ``AttTelem``, ``RateTelem``, ``Heartbeat``);
+- ``codec``: the DBC-backed ``Codec`` (validation; NED/FRD on the wire, converted only here);
+- ``link``: link state, rolling counters (``CounterTracker``) and rejects by reason (``RejectCounter``);
+- ``dbc``: the per-assembly DBC for standard CAN tools (``ava can dbc``);
+- ``can_timing``: generic CAN frame timing and bus load; ``schedule``: Swarmlink's traffic and its load
+  (``ava can busload``);
 - ``bridge``: the central side as a Drake system (``CanBridge``);
 - ``node``: an emulated PX4 quadrotor behind a bus node (``NodeEmulator``);
 - ``bus``: opening a python-can bus, the simulation clock, the fault injector (``FaultyBus``);
-- ``busload``: frame timing and the bus load of this protocol's schedule.
-
-``plant="can"`` is wired by ``diagrams.can_plant``; ``ava can ...`` lives in ``ava_app``.
+- ``bench``: the codec's throughput and the bus latencies (``ava bench``).
 """

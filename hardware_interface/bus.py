@@ -24,7 +24,7 @@ import numpy as np
 
 from ava_drake.errors import AvaInputError
 
-from .protocol import split_frame_id
+from .ids import split_frame_id
 
 DEFAULT_CHANNEL = "ava-swarmlink"
 

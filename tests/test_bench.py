@@ -12,8 +12,9 @@ import sys
 import numpy as np
 import pytest
 
-from ava_app.bench import TARGETS, ratio, ring_assembly, scaling_exponent
+from ava_app.bench import TARGETS, ratio, scaling_exponent
 from ava_drake.params import AssemblyError, load_assembly
+from diagrams.bench import ring_assembly
 
 
 @pytest.mark.parametrize("n", [3, 6, 12, 24])

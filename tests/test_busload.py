@@ -9,17 +9,8 @@ import pytest
 from ava_app.cli import main as ava_main
 from ava_drake.errors import AvaInputError
 from ava_drake.params import load_assembly
-from hardware_interface.busload import (
-    FD_LENGTHS,
-    bus_load,
-    fd_frame_bits,
-    frame_bits,
-    frame_time,
-    max_nodes,
-    swarmlink_load,
-    swarmlink_max_nodes,
-    swarmlink_messages,
-)
+from hardware_interface.can_timing import FD_LENGTHS, bus_load, fd_frame_bits, frame_bits, frame_time, max_nodes
+from hardware_interface.schedule import swarmlink_load, swarmlink_max_nodes, swarmlink_messages
 
 
 def linux_can_frame_bits(is_fd: bool, is_eff: bool, stuffing: bool, data_len: int) -> int:

@@ -13,7 +13,7 @@ from pydrake.math import RotationMatrix
 from ava_app.cli import main
 from ava_drake.params import load_assembly
 from diagrams import load_log
-from hardware_interface.protocol import Codec
+from hardware_interface.codec import Codec
 
 PERIOD = 1.0 / 256.0  # s, the SIL's setpoint and telemetry period
 

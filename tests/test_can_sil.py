@@ -19,7 +19,9 @@ from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
 from diagrams import ExitStatus
 from hardware_interface.bus import SimClock
-from hardware_interface.protocol import Codec, Health, Heartbeat, Mode, MsgType, Setpoint, frame_id
+from hardware_interface.codec import Codec
+from hardware_interface.ids import Health, Mode, MsgType, frame_id
+from hardware_interface.messages import Heartbeat, Setpoint
 
 ASM = load_assembly("prototype")
 PERIOD = 1.0 / 256.0  # s, the bridge's setpoint period and the nodes' update period

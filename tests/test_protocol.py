@@ -16,41 +16,27 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ava_drake.params import load_assembly
-from ava_drake.rotations import (
+from ava_drake.rotations import rotation_angle, rotmat_to_rpy, rpy_to_rotmat
+from hardware_interface.codec import (
+    Codec,
     enu_flu_to_ned_frd,
     enu_flu_to_rpy_ned_frd,
     flu_to_frd,
     ned_frd_to_enu_flu,
-    rotation_angle,
-    rotmat_to_rpy,
     rpy_ned_frd_to_enu_flu,
-    rpy_to_rotmat,
 )
-from hardware_interface.protocol import (
-    CENTRAL_NODE_ID,
-    DBC_PATH,
-    PRIORITY,
-    ArmMode,
-    AttTelem,
+from hardware_interface.dbc import dbc_for_assembly
+from hardware_interface.errors import (
     BadLengthError,
-    Codec,
-    CounterTracker,
     ForeignNodeError,
-    Health,
-    Heartbeat,
-    Mode,
-    MsgType,
     OutOfRangeError,
     ProtocolError,
-    RateTelem,
-    RejectCounter,
-    Setpoint,
     UnknownFrameError,
     WrongDirectionError,
-    dbc_for_assembly,
-    frame_id,
-    split_frame_id,
 )
+from hardware_interface.ids import CENTRAL_NODE_ID, DBC_PATH, PRIORITY, Health, Mode, MsgType, frame_id, split_frame_id
+from hardware_interface.link import CounterTracker, RejectCounter
+from hardware_interface.messages import ArmMode, AttTelem, Heartbeat, RateTelem, Setpoint
 
 ASM = load_assembly("prototype")
 NODES = [s.node_id for s in ASM.subs]
@@ -247,6 +233,28 @@ def test_yaw_is_wrapped_and_pi_is_representable():
         assert -math.pi - 1e-4 <= wire(msg)["yaw"] <= math.pi + 1e-4
         R = ANY.decode(msg).R_WB_d
         assert rotation_angle(R.T @ rpy_to_rotmat(np.array([0.1, 0.2, yaw_enu]))) < 2e-4
+
+
+def test_hardware_frames_by_hand():
+    """ENU/FLU → NED/FRD (DESIGN.md §2). Level and facing east is the identity in ENU/FLU and a yaw of +90° in
+    NED/FRD. A roll of +0.3 rad about the forward axis (right side down) is +0.3 roll in both; a pitch of +0.2
+    about FLU's left axis is nose down, which FRD calls pitch -0.2."""
+    Rz90, Rx03, Ry02 = (rpy_to_rotmat(np.array(rpy)) for rpy in ([0.0, 0.0, math.pi / 2], [0.3, 0, 0], [0, 0.2, 0]))
+    np.testing.assert_allclose(enu_flu_to_ned_frd(np.eye(3)), Rz90, atol=1e-16)
+    np.testing.assert_allclose(ned_frd_to_enu_flu(Rz90), np.eye(3), atol=1e-16)
+    np.testing.assert_allclose(enu_flu_to_rpy_ned_frd(Rx03), [0.3, 0, math.pi / 2], atol=1e-15)
+    np.testing.assert_allclose(enu_flu_to_rpy_ned_frd(Ry02), [0, -0.2, math.pi / 2], atol=1e-15)
+    np.testing.assert_allclose(rpy_ned_frd_to_enu_flu(np.array([0.3, 0, math.pi / 2])), Rx03, atol=1e-15)
+    np.testing.assert_allclose(rpy_ned_frd_to_enu_flu(np.array([0, -0.2, math.pi / 2])), Ry02, atol=1e-15)
+    # facing north in ENU (yaw +90° about up) is yaw 0 in NED
+    np.testing.assert_allclose(enu_flu_to_rpy_ned_frd(Rz90), [0, 0, 0], atol=1e-15)
+    np.testing.assert_array_equal(flu_to_frd(np.array([1.0, 2.0, 3.0])), [1.0, -2.0, -3.0])
+    rng = np.random.default_rng(12)
+    for _ in range(10):
+        R = rpy_to_rotmat(rng.uniform(-3.0, 3.0, size=3))
+        np.testing.assert_allclose(ned_frd_to_enu_flu(enu_flu_to_ned_frd(R)), R, atol=1e-15)
+        rpy = enu_flu_to_rpy_ned_frd(R)
+        np.testing.assert_allclose(rpy_ned_frd_to_enu_flu(rpy), R, atol=1e-14)
 
 
 def test_new_rotation_helpers_equal_the_compositions_they_replace():
@@ -841,7 +849,7 @@ def test_value_errors_are_exact():
         with pytest.raises(OutOfRangeError, match=f"^{re.escape(message)}$"):
             call()
     assert np.allclose(ANY.decode(ANY.encode_rate_telem(1, ["1", "2", "3"], 0, 0)).w_B, [1, 2, 3], atol=1e-3)
-    from hardware_interface.protocol import _float
+    from hardware_interface.codec import _float
 
     with pytest.raises(OutOfRangeError, match=r"^M: f = 5\.0 is outside \[0, 1\]$"):  # no unit, no reason
         _float("M", "f", 5, 0.0, 1.0)

@@ -19,12 +19,8 @@ from ava_drake.rotations import (
     as_floats,
     cayley_casadi,
     cross3,
-    enu_flu_to_ned_frd,
-    enu_flu_to_rpy_ned_frd,
-    flu_to_frd,
     hat,
     hat_casadi,
-    ned_frd_to_enu_flu,
     quat_conjugate,
     quat_derivative,
     quat_derivative_f,
@@ -38,7 +34,6 @@ from ava_drake.rotations import (
     rotation_angle,
     rotmat_to_quat,
     rotmat_to_rpy,
-    rpy_ned_frd_to_enu_flu,
     rpy_rates_to_body_rates,
     rpy_to_quat_batch,
     rpy_to_rotmat,
@@ -313,26 +308,6 @@ def test_casadi_hat_and_cayley():
     np.testing.assert_allclose(np.array(ca.DM(cayley_casadi(ca.DM.zeros(3)))), np.eye(3), atol=0)
 
 
-def test_hardware_frames_by_hand():
-    """ENU/FLU → NED/FRD (DESIGN.md §2). Level and facing east is the identity in ENU/FLU and a yaw of +90° in
-    NED/FRD. A roll of +0.3 rad about the forward axis (right side down) is +0.3 roll in both; a pitch of +0.2
-    about FLU's left axis is nose down, which FRD calls pitch -0.2."""
-    np.testing.assert_allclose(enu_flu_to_ned_frd(np.eye(3)), _Rz(math.pi / 2), atol=1e-16)
-    np.testing.assert_allclose(ned_frd_to_enu_flu(_Rz(math.pi / 2)), np.eye(3), atol=1e-16)
-    np.testing.assert_allclose(enu_flu_to_rpy_ned_frd(_Rx(0.3)), [0.3, 0, math.pi / 2], atol=1e-15)
-    np.testing.assert_allclose(enu_flu_to_rpy_ned_frd(_Ry(0.2)), [0, -0.2, math.pi / 2], atol=1e-15)
-    np.testing.assert_allclose(rpy_ned_frd_to_enu_flu(np.array([0.3, 0, math.pi / 2])), _Rx(0.3), atol=1e-15)
-    np.testing.assert_allclose(rpy_ned_frd_to_enu_flu(np.array([0, -0.2, math.pi / 2])), _Ry(0.2), atol=1e-15)
-    # facing north in ENU (yaw +90° about up) is yaw 0 in NED
-    np.testing.assert_allclose(enu_flu_to_rpy_ned_frd(_Rz(math.pi / 2)), [0, 0, 0], atol=1e-15)
-    np.testing.assert_array_equal(flu_to_frd(np.array([1.0, 2.0, 3.0])), [1.0, -2.0, -3.0])
-    for _ in range(10):
-        R = quat_to_rotmat(random_quat())
-        np.testing.assert_allclose(ned_frd_to_enu_flu(enu_flu_to_ned_frd(R)), R, atol=1e-15)
-        rpy = enu_flu_to_rpy_ned_frd(R)
-        np.testing.assert_allclose(rpy_ned_frd_to_enu_flu(rpy), R, atol=1e-14)
-
-
 def test_rpy_rates_match_drake_and_their_derivative():
     for _ in range(20):
         rpy = rng.uniform(-1.2, 1.2, size=3)
@@ -553,7 +528,7 @@ def test_scalar_equations_of_motion_match_the_generic_ones():
 
 @pytest.mark.parametrize("n", [3, 7])
 def test_scalar_wrench_matches_eqs_4_5(n):
-    from ava_app.bench import ring_assembly
+    from diagrams.bench import ring_assembly
 
     asm = ring_assembly(n)
     R = quat_to_rotmat(_quats(1)[0])

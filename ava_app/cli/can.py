@@ -11,18 +11,17 @@ from ava_drake.errors import AvaInputError
 from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
 from diagrams import save_log
-from hardware_interface.busload import (
+from hardware_interface.can_timing import (
     DEFAULT_BITRATE,
     DEFAULT_FD_DATA_BITRATE,
     DEFAULT_LIMIT,
     fd_frame_bits,
     frame_bits,
     frame_time,
-    swarmlink_load,
-    swarmlink_max_nodes,
-    swarmlink_messages,
 )
-from hardware_interface.protocol import NODE_ID_MAX, dbc_for_assembly
+from hardware_interface.dbc import dbc_for_assembly
+from hardware_interface.ids import NODE_ID_MAX
+from hardware_interface.schedule import swarmlink_load, swarmlink_max_nodes, swarmlink_messages
 
 from ..sil import parse_faults, run_sil
 from ._args import EXIT_CODES_HELP, EXIT_DIVERGED, EXIT_OK, EXIT_USAGE, fraction, positive_float

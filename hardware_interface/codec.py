@@ -1,283 +1,128 @@
-"""Swarmlink: the CAN protocol between the AVA's central computer and its PX4 quadrotors.
-
-The wire format lives in ``swarmlink.dbc`` (next to this file); this module is its codec.
-
-Frame IDs are 29-bit and laid out as DroneCAN's (``../shared/DESIGN.md`` §7)::
-
-    bits 28..24  priority (0 highest)
-    bits 23..8   message type (:class:`MsgType`)
-    bit  7       0 (DroneCAN uses 1 for service frames; Swarmlink has none)
-    bits 6..0    node ID: the quadrotor's (1..127), the destination of central->node messages and the
-                 source of node->central ones. Node 0 is the central computer's own address; only its
-                 HEARTBEAT uses it (a quadrotor's heartbeat and the central's must not share an ID:
-                 CAN forbids two transmitters of one identifier).
+"""The Swarmlink codec (:class:`Codec`) and the NED/FRD frame change at its boundary.
 
 Every payload is 8 bytes, little-endian, in NED world / FRD body (PX4's frames). The codec's API
 takes and returns ENU world / FLU body quantities (the project's, ``DESIGN.md`` §2) and converts with
-:mod:`ava_drake.rotations` only here, at the boundary.
-
-=============  ====  ========  ======================  =====================================================
-message        prio  type      direction               payload
-=============  ====  ========  ======================  =====================================================
-ARM_MODE          1  0x0A02    central -> node         mode u8 (0 disarmed, 1 armed, 2 offboard), counter u8
-ATT_SETPOINT      2  0x0A10    central -> node         roll, pitch, yaw i16 (1e-4 rad, R_NED_FRD, ZYX), thrust
-                                                       u12 (0..1 of thrust_max, along -z FRD), counter u4
-ATT_TELEM         3  0x0A20    node -> central         as ATT_SETPOINT: measured attitude, applied thrust
-RATE_TELEM        3  0x0A21    node -> central         p, q, r i16 (1e-3 rad/s, FRD), health u8, counter u8
-HEARTBEAT        16  0x0A01    both, 1 Hz              uptime_s u32, health u8, mode u8, vendor_status u16
-=============  ====  ========  ======================  =====================================================
+the functions below, here and nowhere else (the hardware boundary). The IDs, message types and their
+payloads are in :mod:`.ids`; the decoded messages in :mod:`.messages`.
 
 Validation: encoding checks every value (finite, inside the DBC's range, thrust inside
 [0, thrust_max]) *before* cantools sees it and raises :class:`OutOfRangeError` naming the field and
 the value; decoding checks the frame (extended, data frame, DLC 8, known type, node in the assembly,
 direction) and then every decoded value against the DBC's range. Everything raised is a
-:class:`ProtocolError` (an :class:`~ava_drake.errors.AvaError` and a ``ValueError``).
+:class:`~.errors.ProtocolError` (an :class:`~ava_drake.errors.AvaError` and a ``ValueError``).
 """
 
 from __future__ import annotations
 
-import copy
-import enum
 import math
 import operator
-from collections.abc import Callable, Hashable
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar, Literal
+from typing import Literal
 
 import can
 import cantools
 import numpy as np
+from pydrake.math import RollPitchYaw, RotationMatrix
 
-from ava_drake.errors import AvaError
 from ava_drake.params import Assembly
-from ava_drake.rotations import enu_flu_to_rpy_ned_frd, flu_to_frd, rpy_ned_frd_to_enu_flu
+
+from .errors import (
+    BadLengthError,
+    ForeignNodeError,
+    OutOfRangeError,
+    ProtocolError,
+    UnknownFrameError,
+    WrongDirectionError,
+)
+from .ids import (
+    CENTRAL_NODE_ID,
+    DBC_PATH,
+    DIRECTION,
+    ID_MASK_29,
+    NODE_MASK,
+    PAYLOAD_LENGTH,
+    Direction,
+    Health,
+    Mode,
+    MsgType,
+    frame_id,
+)
+from .link import RejectCounter
+from .messages import ArmMode, AttTelem, Decoded, Heartbeat, RateTelem, Setpoint
 
 __all__ = [
-    "DBC_PATH",
-    "CENTRAL_NODE_ID",
-    "NODE_ID_MAX",
-    "PAYLOAD_LENGTH",
-    "ProtocolError",
-    "UnknownFrameError",
-    "ForeignNodeError",
-    "BadLengthError",
-    "OutOfRangeError",
-    "WrongDirectionError",
-    "MsgType",
-    "Direction",
-    "PRIORITY",
-    "DIRECTION",
-    "COUNTER_MODULUS",
-    "Mode",
-    "Health",
-    "frame_id",
-    "split_frame_id",
-    "Setpoint",
-    "ArmMode",
-    "AttTelem",
-    "RateTelem",
-    "Heartbeat",
-    "Decoded",
     "Codec",
-    "CounterTracker",
-    "RejectCounter",
-    "dbc_for_assembly",
+    "Role",
+    "enu_flu_to_ned_frd",
+    "ned_frd_to_enu_flu",
+    "flu_to_frd",
+    "rpy_ned_frd_to_enu_flu",
+    "enu_flu_to_rpy_ned_frd",
 ]
 
-DBC_PATH = Path(__file__).with_name("swarmlink.dbc")
-CENTRAL_NODE_ID = 0  # the central computer's address (its HEARTBEAT); never a quadrotor's
-NODE_ID_MAX = 127
-PAYLOAD_LENGTH = 8  # bytes, every Swarmlink message
-
-_NODE_MASK = 0x7F
-_ID_MASK_29 = 0x1FFFFFFF
 _TWO_PI = 2.0 * math.pi
 _ORTHONORMAL_TOL = 1e-5  # max |RᵀR − I|; far below the wire's 1e-4 rad quantum
 
-
-# --------------------------------------------------------------------------- errors
-
-
-class ProtocolError(AvaError, ValueError):
-    """A frame or a value that Swarmlink cannot carry; the subclass says why."""
+Role = Literal["any", "central", "node"]
 
 
-class UnknownFrameError(ProtocolError):
-    """Not a Swarmlink message: a standard 11-bit, remote or error frame, or an unknown type/priority."""
+# --------------------------------------------------------------------------- the hardware boundary (PX4 / CAN wire)
+
+# ENU -> NED swaps x and y and negates z; FLU -> FRD negates y and z (DESIGN.md §2, as MAVROS).
+_T_NED_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+_T_FRD_FLU = np.diag([1.0, -1.0, -1.0])
 
 
-class ForeignNodeError(ProtocolError):
-    """The node ID is not one of the assembly's quadrotors."""
+def enu_flu_to_ned_frd(R_ENU_FLU: np.ndarray) -> np.ndarray:
+    """An attitude R (body FLU in world ENU) as PX4 sees it (body FRD in world NED)."""
+    return _T_NED_ENU @ R_ENU_FLU @ _T_FRD_FLU.T
 
 
-class BadLengthError(ProtocolError):
-    """The frame's DLC (or data length) is not 8."""
+def ned_frd_to_enu_flu(R_NED_FRD: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`enu_flu_to_ned_frd`."""
+    return _T_NED_ENU.T @ R_NED_FRD @ _T_FRD_FLU
 
 
-class OutOfRangeError(ProtocolError):
-    """A value is NaN, infinite or outside the DBC's range (on encode, or after decoding)."""
+def flu_to_frd(v: np.ndarray) -> np.ndarray:
+    """A body vector (e.g. the angular velocity) from FLU to FRD; the map is its own inverse."""
+    return _T_FRD_FLU @ v
 
 
-class WrongDirectionError(ProtocolError):
-    """A frame travelling the wrong way for this codec's role (e.g. telemetry arriving at a node)."""
+def rpy_ned_frd_to_enu_flu(rpy_NED_FRD: np.ndarray) -> np.ndarray:
+    """R_ENU_FLU (body FLU in world ENU) of an attitude given as PX4 / the CAN wire give it: [roll, pitch,
+    yaw] in rad of R_NED_FRD (Drake's ``Rz Ry Rx``).
 
-
-# --------------------------------------------------------------------------- IDs and enums
-
-
-class MsgType(enum.IntEnum):
-    """Swarmlink message types: the 16-bit type field (bits 23..8) of the frame ID."""
-
-    HEARTBEAT = 0x0A01
-    ARM_MODE = 0x0A02
-    ATT_SETPOINT = 0x0A10
-    ATT_TELEM = 0x0A20
-    RATE_TELEM = 0x0A21
-
-
-class Direction(enum.Enum):
-    CENTRAL_TO_NODE = "central->node"
-    NODE_TO_CENTRAL = "node->central"
-    BOTH = "both"
-
-
-PRIORITY: dict[MsgType, int] = {
-    MsgType.ARM_MODE: 1,
-    MsgType.ATT_SETPOINT: 2,
-    MsgType.ATT_TELEM: 3,
-    MsgType.RATE_TELEM: 3,
-    MsgType.HEARTBEAT: 16,
-}
-
-DIRECTION: dict[MsgType, Direction] = {
-    MsgType.ARM_MODE: Direction.CENTRAL_TO_NODE,
-    MsgType.ATT_SETPOINT: Direction.CENTRAL_TO_NODE,
-    MsgType.ATT_TELEM: Direction.NODE_TO_CENTRAL,
-    MsgType.RATE_TELEM: Direction.NODE_TO_CENTRAL,
-    MsgType.HEARTBEAT: Direction.BOTH,
-}
-
-COUNTER_MODULUS: dict[MsgType, int] = {
-    MsgType.ARM_MODE: 256,
-    MsgType.ATT_SETPOINT: 16,
-    MsgType.ATT_TELEM: 16,
-    MsgType.RATE_TELEM: 256,
-}
-
-
-class Mode(enum.IntEnum):
-    """Flight mode (HEARTBEAT.mode; ARM_MODE.mode requests one of the first three)."""
-
-    DISARMED = 0
-    ARMED = 1
-    OFFBOARD = 2
-    HOLD = 3
-    FAILSAFE = 4
-
-
-class Health(enum.IntEnum):
-    """Node health (HEARTBEAT.health, RATE_TELEM.health), as DroneCAN NodeStatus."""
-
-    OK = 0
-    WARNING = 1
-    ERROR = 2
-    CRITICAL = 3
-
-
-def frame_id(msg_type: MsgType, node_id: int) -> int:
-    """The 29-bit arbitration ID of ``msg_type`` for ``node_id`` (0..127): priority | type | 0 | node."""
-    try:
-        t = MsgType(msg_type)
-    except ValueError:
-        raise UnknownFrameError(f"message type {msg_type!r} is not a Swarmlink MsgType") from None
-    if isinstance(node_id, bool) or not isinstance(node_id, int) or not 0 <= node_id <= NODE_ID_MAX:
-        raise OutOfRangeError(f"node_id = {node_id!r} is outside 0..{NODE_ID_MAX}")
-    return (PRIORITY[t] << 24) | (int(t) << 8) | node_id
-
-
-def split_frame_id(arbitration_id: int) -> tuple[int, int, int]:
-    """(priority 0..31, message type id 0..0xFFFF, node id 0..127) of a 29-bit frame ID.
-
-    A pure split: the type id need not be a known :class:`MsgType` and bit 7 (DroneCAN's service
-    flag, always 0 in Swarmlink) is not part of the result. Raises :class:`UnknownFrameError` only for
-    an ID that does not fit in 29 bits.
+    Equals ``ned_frd_to_enu_flu(rpy_to_rotmat(rpy))`` (tested) in closed form: about 1 µs instead of
+    pydrake's ~10 µs, for the CAN codec's decode path.
     """
-    if (
-        isinstance(arbitration_id, bool)
-        or not isinstance(arbitration_id, int)
-        or not 0 <= arbitration_id <= _ID_MASK_29
-    ):
-        raise UnknownFrameError(f"arbitration ID {arbitration_id!r} is not a 29-bit ID")
-    return arbitration_id >> 24, (arbitration_id >> 8) & 0xFFFF, arbitration_id & _NODE_MASK
+    r, p, y = rpy_NED_FRD
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    # Rows of R_NED_FRD = Rz(y) Ry(p) Rx(r); ENU <- NED swaps rows 0 and 1 and negates row 2,
+    # FRD -> FLU negates columns 1 and 2.
+    return np.array(
+        [
+            [sy * cp, -(sy * sp * sr + cy * cr), -(sy * sp * cr - cy * sr)],
+            [cy * cp, -(cy * sp * sr - sy * cr), -(cy * sp * cr + sy * sr)],
+            [sp, cp * sr, cp * cr],
+        ]
+    )
 
 
-# --------------------------------------------------------------------------- decoded messages
+def enu_flu_to_rpy_ned_frd(R_ENU_FLU: np.ndarray) -> np.ndarray:
+    """[roll, pitch, yaw] in rad of R_NED_FRD (Drake's ``Rz Ry Rx``, as PX4 / the CAN wire take an
+    attitude) for an attitude R_ENU_FLU: ``rotmat_to_rpy(enu_flu_to_ned_frd(R))`` (tested) with the frame
+    change done by permuting entries instead of two matrix products. Drake extracts the angles."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = np.asarray(R_ENU_FLU, dtype=float).tolist()
+    # NED <- ENU swaps rows 0 and 1 and negates row 2; FLU -> FRD negates columns 1 and 2.
+    R_NED_FRD = np.array([[a10, -a11, -a12], [a00, -a01, -a02], [-a20, a21, a22]])
+    return RollPitchYaw(RotationMatrix(R_NED_FRD)).vector()
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)
     return a
-
-
-@dataclass(frozen=True, eq=False)
-class Setpoint:
-    """ATT_SETPOINT: the attitude and thrust the central asks node ``node_id`` for."""
-
-    msg_type: ClassVar[MsgType] = MsgType.ATT_SETPOINT
-    node_id: int
-    R_WB_d: np.ndarray  # 3x3, desired attitude: body FLU in world ENU (read-only)
-    thrust: float  # N, along +z FLU (0..thrust_max)
-    counter: int  # 0..15
-
-
-@dataclass(frozen=True, eq=False)
-class ArmMode:
-    """ARM_MODE: the mode the central asks node ``node_id`` for."""
-
-    msg_type: ClassVar[MsgType] = MsgType.ARM_MODE
-    node_id: int
-    mode: Mode  # DISARMED, ARMED or OFFBOARD
-    counter: int  # 0..255
-
-
-@dataclass(frozen=True, eq=False)
-class AttTelem:
-    """ATT_TELEM: node ``node_id``'s measured attitude and applied thrust."""
-
-    msg_type: ClassVar[MsgType] = MsgType.ATT_TELEM
-    node_id: int
-    R_WB: np.ndarray  # 3x3, body FLU in world ENU (read-only)
-    thrust: float  # N, along +z FLU (0..thrust_max)
-    counter: int  # 0..15
-
-
-@dataclass(frozen=True, eq=False)
-class RateTelem:
-    """RATE_TELEM: node ``node_id``'s measured body rates."""
-
-    msg_type: ClassVar[MsgType] = MsgType.RATE_TELEM
-    node_id: int
-    w_B: np.ndarray  # rad/s, angular velocity in body FLU (read-only, shape (3,))
-    health: Health
-    counter: int  # 0..255
-
-
-@dataclass(frozen=True, eq=False)
-class Heartbeat:
-    """HEARTBEAT: 1 Hz status of node ``node_id`` (``CENTRAL_NODE_ID`` = 0: the central computer's)."""
-
-    msg_type: ClassVar[MsgType] = MsgType.HEARTBEAT
-    node_id: int
-    uptime_s: int  # s since the sender booted
-    health: Health
-    mode: Mode
-    vendor_status: int  # 0..65535
-
-
-Decoded = Setpoint | ArmMode | AttTelem | RateTelem | Heartbeat
-
-Role = Literal["any", "central", "node"]
 
 
 # --------------------------------------------------------------------------- value checks
@@ -546,9 +391,9 @@ class Codec:
         if msg.is_error_frame or msg.is_remote_frame or not msg.is_extended_id:
             kind = "an error" if msg.is_error_frame else "a remote" if msg.is_remote_frame else "a standard 11-bit"
             raise UnknownFrameError(f"frame 0x{aid:X} is {kind} frame; Swarmlink uses extended data frames")
-        entry = self._by_template.get(aid & ~_NODE_MASK)
+        entry = self._by_template.get(aid & ~NODE_MASK)
         if entry is None:
-            if not 0 <= aid <= _ID_MASK_29:
+            if not 0 <= aid <= ID_MASK_29:
                 raise UnknownFrameError(f"arbitration ID 0x{aid:X} is not a 29-bit ID")
             raise UnknownFrameError(
                 f"frame 0x{aid:08X} (priority {aid >> 24}, type 0x{(aid >> 8) & 0xFFFF:04X}, bit 7 "
@@ -560,7 +405,7 @@ class Codec:
             raise BadLengthError(
                 f"{spec.msg_type.name} frame 0x{aid:08X}: DLC {msg.dlc} with {len(data)} data bytes, expected 8"
             )
-        node = aid & _NODE_MASK
+        node = aid & NODE_MASK
         t = spec.msg_type
         if node not in self._thrust_max and not (t is MsgType.HEARTBEAT and node == CENTRAL_NODE_ID):
             raise ForeignNodeError(
@@ -611,120 +456,3 @@ class Codec:
 
     def _build_heartbeat(self, node: int, v: dict) -> Heartbeat:
         return Heartbeat(node, v["uptime_s"], Health(v["health"]), Mode(v["mode"]), v["vendor_status"])
-
-
-# --------------------------------------------------------------------------- counters
-
-
-class CounterTracker:
-    """Rolling-counter check per key (e.g. (node, MsgType)) for a counter modulo ``modulus``.
-
-    :meth:`accept` is True for the first frame of a key and for a counter ahead of the last accepted
-    one, ``0 < (c - last) mod m <= m/2`` (so it survives wrap and up to m/2 - 1 lost frames); a repeated
-    counter counts in :attr:`repeated`, an older one in :attr:`stale`, and both give False. Call
-    :meth:`reset` when a node restarts (HEARTBEAT uptime went backwards).
-    """
-
-    def __init__(self, modulus: int):
-        if isinstance(modulus, bool) or not isinstance(modulus, int) or modulus < 2:
-            raise ValueError(f"modulus = {modulus!r}: must be an integer >= 2")
-        self.modulus = modulus
-        self._half = modulus // 2
-        self._last: dict[Hashable, int] = {}
-        self.accepted = 0
-        self.repeated = 0
-        self.stale = 0
-
-    def accept(self, key: Hashable, counter: int) -> bool:
-        """True if ``counter`` is new for ``key`` (and remember it); False if repeated or stale."""
-        if not 0 <= counter < self.modulus:
-            raise OutOfRangeError(f"counter = {counter!r} is outside [0, {self.modulus - 1}]")
-        last = self._last.get(key)
-        if last is not None:
-            d = (counter - last) % self.modulus
-            if d == 0:
-                self.repeated += 1
-                return False
-            if d > self._half:
-                self.stale += 1
-                return False
-        self._last[key] = counter
-        self.accepted += 1
-        return True
-
-    def last(self, key: Hashable) -> int | None:
-        """The last accepted counter of ``key`` (None before the first)."""
-        return self._last.get(key)
-
-    def reset(self, key: Hashable | None = None) -> None:
-        """Forget ``key`` (all keys if None): its next frame is accepted whatever its counter."""
-        if key is None:
-            self._last.clear()
-        else:
-            self._last.pop(key, None)
-
-
-class RejectCounter:
-    """Counts rejected frames by reason: the exception's class name (``"BadLengthError"``, ...).
-
-    Meant for :class:`ProtocolError` subclasses; any exception is accepted, so a receive loop can
-    count an unexpected one (e.g. ``CanOperationError``) the same way instead of dying.
-    """
-
-    def __init__(self) -> None:
-        self.by_reason: dict[str, int] = {}
-        self.last_error: BaseException | None = None
-
-    def add(self, error: BaseException) -> None:
-        """Count ``error`` under its class name."""
-        name = type(error).__name__
-        self.by_reason[name] = self.by_reason.get(name, 0) + 1
-        self.last_error = error
-
-    record = add
-
-    @property
-    def total(self) -> int:
-        return sum(self.by_reason.values())
-
-    def __repr__(self) -> str:
-        return f"RejectCounter(total={self.total}, by_reason={dict(sorted(self.by_reason.items()))})"
-
-
-# --------------------------------------------------------------------------- per-assembly DBC
-
-
-def dbc_for_assembly(assembly: Assembly, dbc_path: str | Path = DBC_PATH) -> str:
-    """DBC text with one copy of each message per quadrotor (``ATT_SETPOINT_N2`` = node 2's frame ID),
-    plus ``HEARTBEAT_CENTRAL`` (node 0), so standard CAN tools decode a real bus by frame ID."""
-    from cantools.database.can import Database, Node
-
-    template = cantools.database.load_file(str(dbc_path))
-    nodes = [Node("CENTRAL", "the central computer (node 0)")]
-    messages = []
-
-    def copy_of(t: MsgType, node_id: int, suffix: str, node_name: str, label: str):
-        m = copy.deepcopy(template.get_message_by_frame_id(frame_id(t, 0)))
-        m.frame_id = frame_id(t, node_id)
-        m.name = f"{t.name}_{suffix}"
-        to_central = DIRECTION[t] is Direction.NODE_TO_CENTRAL or (t is MsgType.HEARTBEAT and node_id != 0)
-        m.senders[:] = [node_name if to_central else "CENTRAL"]  # (no setter: replace in place)
-        receivers = ["CENTRAL"] if to_central else [n.name for n in nodes[1:]] if node_id == 0 else [node_name]
-        for s in m.signals:
-            s.receivers = list(receivers)
-        m.comment = f"{label}. {m.comment or ''}".strip()
-        return m
-
-    for s in assembly.subs:
-        nodes.append(Node(f"N{s.node_id}", f"quadrotor '{s.name}', node {s.node_id}, thrust_max {s.thrust_max:g} N"))
-    for s in assembly.subs:
-        for t in (MsgType.ARM_MODE, MsgType.ATT_SETPOINT, MsgType.ATT_TELEM, MsgType.RATE_TELEM, MsgType.HEARTBEAT):
-            messages.append(copy_of(t, s.node_id, f"N{s.node_id}", f"N{s.node_id}", f"Node {s.node_id} ({s.name})"))
-    messages.append(copy_of(MsgType.HEARTBEAT, CENTRAL_NODE_ID, "CENTRAL", "CENTRAL", "The central computer"))
-    db = Database(
-        messages=messages,
-        nodes=nodes,
-        version=template.version,
-        dbc_specifics=template.dbc,
-    )
-    return db.as_dbc_string()

@@ -1,4 +1,7 @@
-"""CAN bus load of a Swarmlink bus, and the ``ava can busload`` command.
+"""CAN frame timing: bits and seconds a frame occupies the bus, bus load, the most nodes under a limit.
+
+Generic CAN, no protocol in it: Swarmlink's messages and schedule, and the load they make, are in
+:mod:`.schedule` (``ava can busload``).
 
 Frame lengths
 -------------
@@ -21,38 +24,29 @@ bits), worst case ``floor((L − 1) / 4)`` stuff bits; of those, ``floor((A − 
 are counted at the nominal rate and the rest at the data rate. That split is slightly conservative:
 it puts a stuff bit that falls right after BRS in the slow phase. The CRC delimiter is counted at
 the nominal rate (the rate switches back at its sample point).
-
-Traffic
--------
-Which messages go out every control period, which once a second and which only on change comes from
-the DBC (attributes ``SwarmlinkSchedule``, ``SwarmlinkDirection``, ``GenMsgCycleTime``): per node and
-period ATT_SETPOINT (down), ATT_TELEM and RATE_TELEM (up) = 3 frames; HEARTBEAT at 1 Hz from every
-node plus one from the central computer (node 0); ARM_MODE only on change (not in the steady load).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 from ava_drake.errors import AvaInputError
 
-from .protocol import DBC_PATH
-
 __all__ = [
     "CLASSIC_DLC_MAX",
     "FD_LENGTHS",
+    "DEFAULT_BITRATE",
+    "DEFAULT_FD_DATA_BITRATE",
+    "DEFAULT_LIMIT",
     "frame_bits",
     "fd_frame_bits",
+    "positive_rate",
     "frame_time",
     "bus_load",
+    "largest_n",
     "max_nodes",
-    "ScheduledMessage",
-    "swarmlink_messages",
-    "swarmlink_load",
-    "swarmlink_max_nodes",
 ]
 
 CLASSIC_DLC_MAX = 8
@@ -100,7 +94,8 @@ def fd_frame_bits(data_len: int, extended: bool, worst_case_stuffing: bool = Tru
     return nominal, data
 
 
-def _rate(name: str, value: float) -> float:
+def positive_rate(name: str, value: float) -> float:
+    """``value`` as a float if it is a finite number > 0, else :class:`~ava_drake.errors.AvaInputError`."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
         raise AvaInputError(f"{name} = {value!r}: must be a finite number > 0")
     return float(value)
@@ -116,12 +111,12 @@ def frame_time(
     worst_case_stuffing: bool = True,
 ) -> float:
     """Seconds one data frame occupies the bus (classic, or CAN FD with ``data_bitrate``, bit/s)."""
-    bitrate = _rate("bitrate", bitrate)
+    bitrate = positive_rate("bitrate", bitrate)
     if not fd:
         if data_bitrate is not None:
             raise AvaInputError("a data bit rate applies to CAN FD only (set fd=True / --fd)")
         return frame_bits(dlc, extended, worst_case_stuffing) / bitrate
-    data_bitrate = _rate("data bitrate", DEFAULT_FD_DATA_BITRATE if data_bitrate is None else data_bitrate)
+    data_bitrate = positive_rate("data bitrate", DEFAULT_FD_DATA_BITRATE if data_bitrate is None else data_bitrate)
     if data_bitrate < bitrate:
         raise AvaInputError(f"data bitrate {data_bitrate:.0f} bit/s is below the nominal {bitrate:.0f} bit/s")
     nominal, data = fd_frame_bits(dlc, extended, worst_case_stuffing)
@@ -149,7 +144,7 @@ def bus_load(
     """
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise AvaInputError(f"n = {n!r}: must be an integer >= 0")
-    rate_hz = _rate("rate", rate_hz)
+    rate_hz = positive_rate("rate", rate_hz)
     if isinstance(frames_per_node_per_period, bool) or not isinstance(frames_per_node_per_period, int):
         raise AvaInputError(f"frames per period = {frames_per_node_per_period!r}: must be an integer >= 0")
     if frames_per_node_per_period < 0 or not (math.isfinite(heartbeat_hz) and heartbeat_hz >= 0):
@@ -161,7 +156,7 @@ def bus_load(
     return frames_per_s * t
 
 
-def _largest_n(load_of: Any, limit: float) -> int:
+def largest_n(load_of: Callable[[int], float], limit: float) -> int:
     """Largest n >= 0 with load_of(n) <= limit, for load_of affine and increasing in n."""
     if not (math.isfinite(limit) and limit > 0):
         raise AvaInputError(f"limit = {limit!r}: must be a bus fraction > 0")
@@ -184,88 +179,4 @@ def max_nodes(rate_hz: float, frames_per_period: int = 3, limit: float = DEFAULT
 
     Not capped at the 127 node IDs a 7-bit node field allows (compare with ``NODE_ID_MAX``).
     """
-    return _largest_n(lambda n: bus_load(n, rate_hz, frames_per_period, **kwargs), limit)
-
-
-# --------------------------------------------------------------------------- the DBC's traffic
-
-
-@dataclass(frozen=True)
-class ScheduledMessage:
-    """One DBC message and when it is sent."""
-
-    name: str
-    length: int  # bytes
-    extended: bool
-    schedule: str  # "ControlPeriod" (every control period, per node), "Heartbeat" (cycle_time_ms) or "Event"
-    direction: str  # "CentralToNode", "NodeToCentral" or "Both"
-    cycle_time_ms: int | None  # GenMsgCycleTime, for "Heartbeat"
-
-    def frames_per_s(self, n: int, rate_hz: float) -> float:
-        """Frames per second of this message on a bus of ``n`` nodes at ``rate_hz``."""
-        if self.schedule == "ControlPeriod":
-            return n * rate_hz
-        if self.schedule == "Heartbeat":
-            senders = {"Both": n + 1, "NodeToCentral": n}.get(self.direction, 1)  # "Both": + the central's
-            return senders * 1000.0 / float(self.cycle_time_ms or 1000)
-        return 0.0  # on change only
-
-
-def _attr(db_msg: Any, defs: dict, name: str) -> Any:
-    attr = db_msg.dbc.attributes.get(name) if db_msg.dbc is not None else None
-    d = defs.get(name)
-    value = attr.value if attr is not None else (d.default_value if d is not None else None)
-    if d is not None and d.type_name == "ENUM" and isinstance(value, int):
-        value = d.choices[value]
-    return value
-
-
-def swarmlink_messages(dbc_path: str | Path = DBC_PATH) -> tuple[ScheduledMessage, ...]:
-    """The template messages of the Swarmlink DBC and their schedule attributes."""
-    import cantools
-
-    db = cantools.database.load_file(str(dbc_path))
-    defs = db.dbc.attribute_definitions if db.dbc is not None else {}
-    out = []
-    for m in db.messages:
-        out.append(
-            ScheduledMessage(
-                name=m.name,
-                length=m.length,
-                extended=m.is_extended_frame,
-                schedule=str(_attr(m, defs, "SwarmlinkSchedule") or "Event"),
-                direction=str(_attr(m, defs, "SwarmlinkDirection") or "Both"),
-                cycle_time_ms=m.cycle_time,
-            )
-        )
-    return tuple(out)
-
-
-def swarmlink_load(
-    n: int,
-    rate_hz: float,
-    bitrate: float = DEFAULT_BITRATE,
-    *,
-    fd: bool = False,
-    data_bitrate: float | None = None,
-    worst_case_stuffing: bool = True,
-    messages: tuple[ScheduledMessage, ...] | None = None,
-) -> float:
-    """Bus load (fraction) of ``n`` nodes at control rate ``rate_hz`` with the DBC's messages and schedules."""
-    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-        raise AvaInputError(f"n = {n!r}: must be an integer >= 0")
-    rate_hz = _rate("rate", rate_hz)
-    msgs = swarmlink_messages() if messages is None else messages
-    return sum(
-        m.frames_per_s(n, rate_hz)
-        * frame_time(
-            m.length, m.extended, bitrate, fd=fd, data_bitrate=data_bitrate, worst_case_stuffing=worst_case_stuffing
-        )
-        for m in msgs
-    )
-
-
-def swarmlink_max_nodes(rate_hz: float, limit: float = DEFAULT_LIMIT, **kwargs: Any) -> int:
-    """Largest n with ``swarmlink_load(n, rate_hz, **kwargs) <= limit`` (not capped at 127)."""
-    msgs = kwargs.pop("messages", None) or swarmlink_messages()
-    return _largest_n(lambda n: swarmlink_load(n, rate_hz, messages=msgs, **kwargs), limit)
+    return largest_n(lambda n: bus_load(n, rate_hz, frames_per_period, **kwargs), limit)

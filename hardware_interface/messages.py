@@ -1,0 +1,73 @@
+"""The decoded Swarmlink messages: one frozen dataclass per message type, in ENU world / FLU body.
+
+:meth:`.codec.Codec.decode` returns one of them (:data:`Decoded`); the arrays they hold are read-only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from .ids import Health, Mode, MsgType
+
+__all__ = ["Setpoint", "ArmMode", "AttTelem", "RateTelem", "Heartbeat", "Decoded"]
+
+
+@dataclass(frozen=True, eq=False)
+class Setpoint:
+    """ATT_SETPOINT: the attitude and thrust the central asks node ``node_id`` for."""
+
+    msg_type: ClassVar[MsgType] = MsgType.ATT_SETPOINT
+    node_id: int
+    R_WB_d: np.ndarray  # 3x3, desired attitude: body FLU in world ENU (read-only)
+    thrust: float  # N, along +z FLU (0..thrust_max)
+    counter: int  # 0..15
+
+
+@dataclass(frozen=True, eq=False)
+class ArmMode:
+    """ARM_MODE: the mode the central asks node ``node_id`` for."""
+
+    msg_type: ClassVar[MsgType] = MsgType.ARM_MODE
+    node_id: int
+    mode: Mode  # DISARMED, ARMED or OFFBOARD
+    counter: int  # 0..255
+
+
+@dataclass(frozen=True, eq=False)
+class AttTelem:
+    """ATT_TELEM: node ``node_id``'s measured attitude and applied thrust."""
+
+    msg_type: ClassVar[MsgType] = MsgType.ATT_TELEM
+    node_id: int
+    R_WB: np.ndarray  # 3x3, body FLU in world ENU (read-only)
+    thrust: float  # N, along +z FLU (0..thrust_max)
+    counter: int  # 0..15
+
+
+@dataclass(frozen=True, eq=False)
+class RateTelem:
+    """RATE_TELEM: node ``node_id``'s measured body rates."""
+
+    msg_type: ClassVar[MsgType] = MsgType.RATE_TELEM
+    node_id: int
+    w_B: np.ndarray  # rad/s, angular velocity in body FLU (read-only, shape (3,))
+    health: Health
+    counter: int  # 0..255
+
+
+@dataclass(frozen=True, eq=False)
+class Heartbeat:
+    """HEARTBEAT: 1 Hz status of node ``node_id`` (``CENTRAL_NODE_ID`` = 0: the central computer's)."""
+
+    msg_type: ClassVar[MsgType] = MsgType.HEARTBEAT
+    node_id: int
+    uptime_s: int  # s since the sender booted
+    health: Health
+    mode: Mode
+    vendor_status: int  # 0..65535
+
+
+Decoded = Setpoint | ArmMode | AttTelem | RateTelem | Heartbeat
