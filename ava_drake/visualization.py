@@ -156,6 +156,15 @@ def _safe_name(name: str) -> str:
 class MeshcatAssemblyVisualizer(LeafSystem):
     """Draws an AVA in Meshcat: platform, quadrotors, thrust arrows and (optionally) the reference.
 
+    .. pydrake_system::
+
+        name: MeshcatAssemblyVisualizer
+        input_ports:
+        - payload_state
+        - sub_states
+        - thrust
+        - reference (optional)
+
     Input ports:
       - ``payload_state`` (13): the AVA COM position (m, world ENU), payload attitude q_WP
         (w, x, y, z), velocities (unused); layout in ``ava_drake.state``. Required.

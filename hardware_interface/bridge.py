@@ -14,16 +14,11 @@ from ava_drake.params import Assembly
 from ava_drake.rotations import quat_to_rotmat, rotmat_to_quat
 
 from .bus import SimClock
-from .protocol import (
-    CENTRAL_NODE_ID,
-    AttTelem,
-    Codec,
-    CounterTracker,
-    Heartbeat,
-    ProtocolError,
-    RateTelem,
-    RejectCounter,
-)
+from .codec import Codec
+from .errors import ProtocolError
+from .ids import CENTRAL_NODE_ID
+from .link import CounterTracker, RejectCounter
+from .messages import AttTelem, Heartbeat, RateTelem
 
 
 @dataclass
@@ -107,6 +102,17 @@ _PER_NODE = 11
 
 class CanBridge(LeafSystem):
     """Central side of the Swarmlink bus: sends each sub-aircraft's setpoint, reads its telemetry.
+
+    .. pydrake_system::
+
+        name: CanBridge
+        input_ports:
+        - attitude_command
+        - thrust_command
+        output_ports:
+        - sub_states
+        - thrust
+        - link_health
 
     Every ``period`` (the setpoint rate) the bridge encodes each quadrotor's attitude and
     thrust command (ENU/FLU in, NED/FRD on the wire: ``hardware_interface/protocol.py``) and

@@ -14,7 +14,10 @@ from ava_drake.params import Assembly
 from ava_drake.rotations import quat_to_rotmat, rotmat_to_quat, rotmat_to_rpy, rpy_to_rotmat
 from ava_drake.systems.faults import COM_OF_LOSS_T, FAILSAFE_THRUST_FRACTION, HOLD_THRUST_FRACTION
 
-from .protocol import Codec, CounterTracker, ProtocolError, RejectCounter, Setpoint
+from .codec import Codec
+from .errors import ProtocolError
+from .link import CounterTracker, RejectCounter
+from .messages import Setpoint
 
 
 class NodeMode(enum.IntEnum):
@@ -34,6 +37,17 @@ _SIZE = 10
 
 class NodeEmulator(LeafSystem):
     """The bus side of one emulated PX4 quadrotor (plant side of the SIL).
+
+    .. pydrake_system::
+
+        name: NodeEmulator
+        input_ports:
+        - sub_state
+        - thrust
+        output_ports:
+        - attitude_setpoint
+        - thrust_setpoint
+        - mode
 
     Every ``period`` it drains its bus handle without blocking (``recv(timeout=0)`` until the
     queue is empty; python-can's own ``can_filters`` would end a non-blocking drain at the

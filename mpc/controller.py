@@ -22,18 +22,29 @@ from .qp import LtvMpcQp
 class MpcController(LeafSystem):
     """Linear time-varying MPC of the payload (real-time iteration), discrete at ``period``.
 
+    .. pydrake_system::
+
+        name: MpcController
+        input_ports:
+        - payload_state
+        - reference
+        output_ports:
+        - wrench_command
+
     Every period: roll the CasADi model (``mpc/model.py``, physics from ``ava_drake.eom``)
     forward from the measured state under the previous plan, linearise it along that
     rollout (error state on SO(3)), update the OSQP problem's values (``mpc/qp.py``: set up
     once, fixed sparsity), warm-start, solve, check the status. Warm start means both halves
     of the previous solution: its plan, shifted, is the new linearisation point (so the QP's
     δ = 0 is the old plan), and its duals seed OSQP. ``warm_start=False`` is a true cold
-    start: the reference feedforward as the linearisation point and OSQP from zero. On any status other than
-    ``solved`` the previous plan, shifted, is applied instead (a *fallback*, counted in
-    :attr:`fallbacks`). The reference over the horizon is previewed from the scenario's
-    trajectory. Thrust limits and joint cones are enforced on the allocator's thrust
-    vectors ``N⁺ u`` (see ``mpc/qp.py``). The model is the controller's copy of the
-    assembly; it leaves out the sub-aircraft attitude lag, as the paper's MPC does.
+    start: the reference feedforward as the linearisation point and OSQP from zero. A solution is used
+    under the policy shared with the bounded allocator (:func:`ava_drake.osqp_status.usable_solution`:
+    ``solved``, or ``solved inaccurate`` meeting every constraint row to 1e-3 in its units); otherwise
+    the previous plan, shifted, is applied instead (a *fallback*, counted in :attr:`fallbacks`).
+    The reference over the horizon is previewed from the scenario's trajectory. Thrust limits
+    and joint cones are enforced on the allocator's thrust vectors ``N⁺ u`` (see ``mpc/qp.py``).
+    The model is the controller's copy of the assembly; it leaves out the sub-aircraft attitude
+    lag, as the paper's MPC does.
 
     Input ports:
       - ``payload_state`` (13): measured payload state (``ava_drake.state``), required.
@@ -44,7 +55,7 @@ class MpcController(LeafSystem):
       - ``wrench_command`` (6): u_0d = (F_0d in N, tau_0d in N·m), F1, held between updates.
 
     Statistics (Python attributes, one simulation per instance): :attr:`step_times` (s),
-    :attr:`iterations`, :attr:`statuses`, :attr:`fallbacks`.
+    :attr:`iterations`, :attr:`statuses` (OSQP's own status names), :attr:`fallbacks`.
     """
 
     def __init__(

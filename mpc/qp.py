@@ -31,6 +31,7 @@ import osqp
 import scipy.sparse as sp
 
 from ava_drake.limits import thrust_polytope
+from ava_drake.osqp_status import status_name, usable_solution
 
 NDX, NU = 12, 6
 
@@ -54,9 +55,9 @@ class _Template:
 
 @dataclass
 class SolveInfo:
-    status: str
+    status: str  # OSQP's own name of its status ("solved", "solved inaccurate", ...)
     iterations: int
-    solved: bool
+    solved: bool  # the solution is used (ava_drake.osqp_status.usable_solution)
     solve_time: float  # s, OSQP's own setup-free solve time
 
 
@@ -248,8 +249,8 @@ class LtvMpcQp:
             # so the next solve continues the unfinished one (real-time iteration).
             self.solver.warm_start(x=np.zeros(self.nz), y=self._y)
         res = self.solver.solve(raise_error=False)
-        status = str(res.info.status)
-        solved = status == "solved" and res.x is not None and np.all(np.isfinite(res.x))
+        status = status_name(res)
+        solved = usable_solution(res)  # the policy shared with the bounded allocator
         self._failed_last = not solved
         if solved:
             self._x, self._y = res.x.copy(), res.y.copy()

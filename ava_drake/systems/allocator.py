@@ -5,8 +5,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import osqp
+import scipy.sparse as sp
 from pydrake.systems.framework import LeafSystem
 
+from ..limits import thrust_polytope
+from ..osqp_status import status_name, usable_solution
 from ..params import Assembly
 from ..rotations import cross3, quat_to_rotmat, rotmat_to_quat, rpy_to_rotmat
 from ..state import PAYLOAD_STATE_SIZE, Q
@@ -47,37 +51,51 @@ def apply_held(
 def thrust_vectors_to_setpoints(
     Y_P: np.ndarray, R_WP: np.ndarray, headings: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (27) and Remark 4: thrust magnitudes (N) and attitude setpoints R_WB_d, [n,3,3].
+    """Eq. (27) and Remark 4: thrust magnitudes T_i (N) and attitude setpoints R_WB_d (R̄_i), [n,3,3].
 
-    ``Y_P`` [n, 3] are the commanded thrust vectors in F1. Desired z-axis: R_WP Ȳ_i/|Ȳ_i|.
-    Yaw (Remark 4, our choice): each quadrotor's heading is tied to the payload's — its
-    desired x-axis is the payload's x-axis turned by the quadrotor's ``heading_deg`` about
-    the platform normal, projected onto the plane normal to the desired thrust axis. If
-    that projection degenerates (thrust axis along that x-axis) the turned y-axis is used.
+    ``Y_P`` [n, 3] are the commanded thrust vectors Ȳ_i in F1 (N); ``R_WP`` is R_0. Desired
+    thrust axis ``Bz_W`` = R̄_i e3 = R_0 Ȳ_i/|Ȳ_i| (world). Yaw (Remark 4, our choice): each
+    quadrotor's heading is tied to the payload's — its desired x-axis ``Bx_W`` is the payload's
+    x-axis turned by the quadrotor's ``heading_deg`` about the platform normal (``Hx_W``, H the
+    payload frame so turned), projected onto the plane normal to the desired thrust axis. If
+    that projection degenerates (thrust axis along that x-axis) the turned y-axis ``Hy_W`` is used.
     """
     n = Y_P.shape[0]
     T = np.linalg.norm(Y_P, axis=1)
-    R_d = np.empty((n, 3, 3))
+    R_WB_d = np.empty((n, 3, 3))
     for i in range(n):
-        z = R_WP @ (Y_P[i] / T[i]) if T[i] > _MIN_DIRECTION_THRUST else R_WP[:, 2].copy()
+        Bz_W = R_WP @ (Y_P[i] / T[i]) if T[i] > _MIN_DIRECTION_THRUST else R_WP[:, 2].copy()
         c, s = np.cos(headings[i]), np.sin(headings[i])
-        x_ref = R_WP @ np.array([c, s, 0.0])
-        x = x_ref - (x_ref @ z) * z
-        nx = np.linalg.norm(x)
+        Hx_W = R_WP @ np.array([c, s, 0.0])
+        Bx_W = Hx_W - (Hx_W @ Bz_W) * Bz_W
+        nx = np.linalg.norm(Bx_W)
         if nx < 0.1:
-            y_ref = R_WP @ np.array([-s, c, 0.0])
-            y = y_ref - (y_ref @ z) * z
-            y /= np.linalg.norm(y)
-            x = cross3(y, z)
+            Hy_W = R_WP @ np.array([-s, c, 0.0])
+            By_W = Hy_W - (Hy_W @ Bz_W) * Bz_W
+            By_W /= np.linalg.norm(By_W)
+            Bx_W = cross3(By_W, Bz_W)
         else:
-            x /= nx
-        y = cross3(z, x)
-        R_d[i] = np.column_stack([x, y, z])
-    return T, R_d
+            Bx_W /= nx
+        By_W = cross3(Bz_W, Bx_W)
+        R_WB_d[i] = np.column_stack([Bx_W, By_W, Bz_W])
+    return T, R_WB_d
 
 
 class PseudoInverseAllocator(LeafSystem):
     """Maps the payload wrench command to each sub-aircraft's thrust and attitude setpoint.
+
+    .. pydrake_system::
+
+        name: PseudoInverseAllocator
+        input_ports:
+        - wrench_command
+        - payload_state
+        - sub_available (optional)
+        - held_thrust (optional)
+        output_ports:
+        - thrust_command
+        - attitude_command
+        - thrust_vectors
 
     ``Ȳ = N⁺ u_0d`` (eq. 26; N⁺ is the Moore-Penrose pseudo-inverse, DESIGN §3), then
     ``T_i = |Ȳ_i|`` and ``R̄_i e3 = R_0 Ȳ_i / T_i`` in world (eq. 27); the yaw of each
@@ -125,31 +143,31 @@ class PseudoInverseAllocator(LeafSystem):
     def allocate(
         self, u: np.ndarray, R_WP: np.ndarray, avail: np.ndarray | None = None, held: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(T [n], q_WB_d [n,4], Ȳ [n,3]) for wrench ``u`` (F1) and payload attitude ``R_WP``."""
+        """(T [n], q_WB_d [n,4], Ȳ [n,3]) for wrench ``u`` = u_0d (F1) and payload attitude ``R_WP`` = R_0."""
         holding = held is not None and held.any()
         if holding:
             u_held, Y_held = held_wrench(self._N, held, R_WP)
             u = u - u_held
-        Y = (self._pinv(avail) @ u).reshape(self._n, 3)
-        T, R_d = thrust_vectors_to_setpoints(Y, R_WP, self._headings)
-        q = np.array([rotmat_to_quat(R) for R in R_d])
+        Y_P = (self._pinv(avail) @ u).reshape(self._n, 3)
+        T, R_WB_d = thrust_vectors_to_setpoints(Y_P, R_WP, self._headings)
+        q_WB_d = np.array([rotmat_to_quat(R) for R in R_WB_d])
         if holding:
-            apply_held(T, q, Y, held, Y_held, R_WP, self._headings)
-        return T, q, Y
+            apply_held(T, q_WB_d, Y_P, held, Y_held, R_WP, self._headings)
+        return T, q_WB_d, Y_P
 
     def _setpoints(self, context):
         u = self._u_port.Eval(context)
-        q = self._x_port.Eval(context)[Q]
+        q_WP = self._x_port.Eval(context)[Q]
         avail = self._avail_port.Eval(context) if self._avail_port.HasValue(context) else None
         held = self._held_port.Eval(context) if self._held_port.HasValue(context) else None
         key = (
             u.tobytes(),
-            q.tobytes(),
+            q_WP.tobytes(),
             None if avail is None else avail.tobytes(),
             None if held is None else held.tobytes(),
         )
         if key != self._memo_key:  # the outputs are a pure function of the inputs: compute once
-            self._memo_key, self._memo = key, self.allocate(u, quat_to_rotmat(q), avail, held)
+            self._memo_key, self._memo = key, self.allocate(u, quat_to_rotmat(q_WP), avail, held)
         return self._memo
 
     def _calc_thrust(self, context, output):
@@ -164,6 +182,19 @@ class PseudoInverseAllocator(LeafSystem):
 
 class BoundedAllocator(LeafSystem):
     """Allocation within each sub-aircraft's thrust limits and joint cone, using N's null space.
+
+    .. pydrake_system::
+
+        name: BoundedAllocator
+        input_ports:
+        - wrench_command
+        - payload_state
+        - sub_available (optional)
+        - held_thrust (optional)
+        output_ports:
+        - thrust_command
+        - attitude_command
+        - thrust_vectors
 
     Solves, every time its output is needed, the QP (OSQP, set up once; only q and the bounds
     change)
@@ -180,8 +211,10 @@ class BoundedAllocator(LeafSystem):
     mixer puts roll and pitch before collective thrust: a platform that loses attitude loses its
     force direction too (measured on tetra4 losing a vehicle with the joint stops on: ρ = 1 flips
     it and runs away, ρ = 30, 100 and 300 recover with a largest attitude error of 20.5°, 19.2° and
-    17.4°). If OSQP does not report ``solved`` the
-    pseudo-inverse allocation is used instead and counted (:attr:`fallbacks`).
+    17.4°). A solution is used under the policy shared with the MPC
+    (:func:`ava_drake.osqp_status.usable_solution`: ``solved``, or ``solved inaccurate`` meeting the
+    limits to 1e-3 N); otherwise the pseudo-inverse allocation is used instead and counted
+    (:attr:`fallbacks`). :attr:`statuses` counts OSQP's statuses by OSQP's own names.
 
     Lost sub-aircraft (``sub_available`` = 0) are removed: their Y_i is fixed at 0 and the rest
     reallocate. With the wrench out of reach of the remaining sub-aircraft (rank N < 6) the
@@ -205,11 +238,6 @@ class BoundedAllocator(LeafSystem):
         cone_margin: float = np.radians(2.0),
         torque_priority: float = 100.0,
     ):
-        import osqp
-        import scipy.sparse as sp
-
-        from ..limits import thrust_polytope
-
         super().__init__()
         n = assembly.n
         self._n = n
@@ -281,32 +309,33 @@ class BoundedAllocator(LeafSystem):
         self._solver.update(q=-(self._N.T @ self._W @ u), l=lo, u=hi)
         res = self._solver.solve(raise_error=False)
         self.solves += 1
-        self.statuses[str(res.info.status)] = self.statuses.get(str(res.info.status), 0) + 1
-        # "solved inaccurate" (OSQP's looser tolerances) still lies inside the limits to ~1e-3 N:
-        # better than the pseudo-inverse, which ignores them
-        if str(res.info.status) in ("solved", "solved inaccurate") and res.x is not None and np.all(np.isfinite(res.x)):
+        name = status_name(res)
+        self.statuses[name] = self.statuses.get(name, 0) + 1
+        # one policy with the MPC (ava_drake.osqp_status): "solved", or "solved inaccurate" within the
+        # limits to 1e-3 N (better than the pseudo-inverse, which ignores them)
+        if usable_solution(res):
             return res.x.reshape(n, 3)
         self.fallbacks += 1
         return (self._pinv(avail) @ u).reshape(n, 3)
 
     def _setpoints(self, context):
         u = self._u_port.Eval(context)
-        q = self._x_port.Eval(context)[Q]
+        q_WP = self._x_port.Eval(context)[Q]
         avail = self._avail_port.Eval(context) if self._avail_port.HasValue(context) else np.ones(self._n)
         held = self._held_port.Eval(context) if self._held_port.HasValue(context) else np.zeros(self._n)
-        key = (u.tobytes(), q.tobytes(), avail.tobytes(), held.tobytes())
+        key = (u.tobytes(), q_WP.tobytes(), avail.tobytes(), held.tobytes())
         if key != self._memo_key:
-            R_WP = quat_to_rotmat(q)
+            R_WP = quat_to_rotmat(q_WP)
             holding = held.any()
             if holding:
                 u_held, Y_held = held_wrench(self._N, held, R_WP)
                 u = u - u_held
-            Y = self.allocate_vectors(u, avail)
-            T, R_d = thrust_vectors_to_setpoints(Y, R_WP, self._headings)
+            Y_P = self.allocate_vectors(u, avail)
+            T, R_WB_d = thrust_vectors_to_setpoints(Y_P, R_WP, self._headings)
             # OSQP meets the polytope to its tolerance (1e-5): keep the magnitudes exactly inside the limits
             T = np.where(avail > 0.5, np.clip(T, self._thrust_min, self._thrust_max), 0.0)
-            qd = np.array([rotmat_to_quat(R) for R in R_d])
+            q_WB_d = np.array([rotmat_to_quat(R) for R in R_WB_d])
             if holding:
-                apply_held(T, qd, Y, held, Y_held, R_WP, self._headings)
-            self._memo_key, self._memo = key, (T, qd, Y)
+                apply_held(T, q_WB_d, Y_P, held, Y_held, R_WP, self._headings)
+            self._memo_key, self._memo = key, (T, q_WB_d, Y_P)
         return self._memo

@@ -43,6 +43,13 @@ class _BoundedSignal:
 class DisturbanceSource(LeafSystem):
     """Disturbance inputs of eqs. (1) and (3), bounded by construction (Theorem 1's b_0, b_i).
 
+    .. pydrake_system::
+
+        name: DisturbanceSource
+        output_ports:
+        - disturbance_wrench
+        - sub_disturbance
+
     Each is a constant bias plus gusts at a few frequencies with random directions and
     phases drawn from ``seed``; the bias takes ``bias_fraction`` of the bound and the gusts
     share the rest, so the triangle inequality bounds every value. Smooth in time, so

@@ -20,6 +20,15 @@ class FailureMonitor(LeafSystem):
     times plus their detection delays (simulation), and, when connected, the CAN bridge's
     ``link_health`` (a node whose telemetry has gone stale is lost).
 
+    .. pydrake_system::
+
+        name: FailureMonitor
+        input_ports:
+        - link_health (optional)
+        output_ports:
+        - sub_available
+        - held_thrust
+
     A node not heard from yet is given ``link_grace`` seconds from the start before it counts as
     lost (the bridge reports 0 until its first telemetry frame arrives). The output follows the
     link: a node whose telemetry comes back is used again.
@@ -89,6 +98,17 @@ def full_rank(assembly: Assembly, available: np.ndarray) -> bool:
 
 class SafeModeReference(LeafSystem):
     """Passes the reference through while 6-DoF control remains; otherwise a controlled descent.
+
+    .. pydrake_system::
+
+        name: SafeModeReference
+        input_ports:
+        - reference
+        - sub_available
+        - payload_state
+        output_ports:
+        - reference
+        - safe_mode
 
     Once the available sub-aircraft leave rank(N) < 6, the reference latches the measured position
     and heading and descends at ``descent_rate`` (m/s) to ``floor`` (m), level; the allocator gives

@@ -18,6 +18,19 @@ from ..state import PAYLOAD_STATE_SIZE, SUB_STATE_SIZE, Q
 class PayloadDynamics(LeafSystem):
     """Rigid-body dynamics of the AVA's slowly varying part, eqs. (1)-(2) with (4)-(5).
 
+    .. pydrake_system::
+
+        name: PayloadDynamics
+        input_ports:
+        - sub_states
+        - thrust
+        - disturbance_wrench (optional)
+        output_ports:
+        - payload_state
+        - applied_wrench
+        - joint_tilt
+        - joint_at_limit
+
     Continuous state (13): ``payload_state`` (see ``ava_drake.state``): the AVA COM
     position and velocity in world ENU, the payload attitude R_WP as a quaternion,
     and w_WP_P. The sub-aircraft push through their joints: each thrust T_i acts along
@@ -126,6 +139,15 @@ class PayloadDynamics(LeafSystem):
 
 class SubAircraftAttitudeDynamics(LeafSystem):
     """Attitude dynamics of sub-aircraft i about its joint (its COM), eq. (3).
+
+    .. pydrake_system::
+
+        name: SubAircraftAttitudeDynamics
+        input_ports:
+        - torque
+        - disturbance (optional)
+        output_ports:
+        - sub_state
 
     Continuous state (7): ``sub_state``: q_WB (w, x, y, z) and w_WB_B (rad/s). The joint
     transmits no torque, so the payload's motion does not enter (Remark 1).

@@ -63,6 +63,18 @@ def _rate_setpoint_f(q, q_d, attitude_p, yaw_weight: float, rate_limit) -> list[
 class Px4AttitudeController(LeafSystem):
     """PX4-like attitude + rate controller of sub-aircraft i (mc_att_control, mc_rate_control).
 
+    .. pydrake_system::
+
+        name: Px4AttitudeController
+        input_ports:
+        - attitude_setpoint
+        - thrust_setpoint
+        - sub_state
+        output_ports:
+        - torque
+        - thrust
+        - rate_setpoint
+
     Discrete, one periodic update every ``rate_period`` (the rate loop); the attitude
     loop runs on every k-th tick, ``k = attitude_period / rate_period``. Outputs are held
     between updates (zero-order hold): the values the plant receives over [t_k, t_k+1).

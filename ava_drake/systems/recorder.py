@@ -12,6 +12,18 @@ from ..state import PAYLOAD_STATE_SIZE, REFERENCE_SIZE, SUB_STATE_SIZE
 class FlightRecorder(LeafSystem):
     """Samples the loop every ``period`` (default: the sub-aircraft rate loop) by a periodic publish.
 
+    .. pydrake_system::
+
+        name: FlightRecorder
+        input_ports:
+        - payload_state
+        - sub_states
+        - thrust
+        - torque
+        - reference
+        - wrench_command
+        - thrust_command
+
     Drake publishes at t_k *before* the discrete updates due at t_k, so a held value read
     at t_k+1 is exactly the one applied over [t_k, t_k+1). :meth:`log` pairs each state
     sample at t_k with the held values read at t_k+1: ``thrust[k]`` and ``torque[k]`` are

@@ -12,6 +12,12 @@ from ..trajectories import Trajectory
 class ReferenceSource(LeafSystem):
     """Outputs the desired payload motion of a :class:`~ava_drake.trajectories.Trajectory`.
 
+    .. pydrake_system::
+
+        name: ReferenceSource
+        output_ports:
+        - reference
+
     Input ports: none.
 
     Output ports:

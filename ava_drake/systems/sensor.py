@@ -31,6 +31,14 @@ class NoiseSpec:
 class PayloadStateSensor(LeafSystem):
     """What the central FMU reports: the true payload state plus noise.
 
+    .. pydrake_system::
+
+        name: PayloadStateSensor
+        input_ports:
+        - payload_state
+        output_ports:
+        - payload_state_measured
+
     The noise of sample k = floor(t / period) is a pure function of (seed, k), so runs
     are reproducible and the system needs no state. Attitude noise is a small rotation
     applied in the payload frame: q_meas = q ⊗ exp(δθ/2).

@@ -18,6 +18,16 @@ _STATE_SIZE = 12
 class TlcController(LeafSystem):
     """Payload controller: geometric TLC on SO(3) plus the position law, discrete.
 
+    .. pydrake_system::
+
+        name: TlcController
+        input_ports:
+        - payload_state
+        - reference
+        output_ports:
+        - wrench_command
+        - angular_velocity_command
+
     At each period (``tlc.period`` of the assembly), from the measured payload state and
     the reference:
 
@@ -71,34 +81,43 @@ class TlcController(LeafSystem):
         self.DeclareVectorOutputPort("angular_velocity_command", 3, self._calc_w0d)
 
     def compute(self, x: np.ndarray, ref: np.ndarray, int_R: np.ndarray, int_p: np.ndarray, dt: float):
-        """One control step; returns (wrench, w_0d, new ∫e_R, new ∫e_p). Pure function."""
-        R = quat_to_rotmat(x[Q])
-        w = x[W]
-        R_d = quat_to_rotmat(ref[REF_Q])
-        w_d, alpha_d = ref[REF_W], ref[REF_ALPHA]
+        """One control step; returns (wrench, w_0d, new ∫e_R, new ∫e_p). Pure function.
+
+        Names (``docs/glossary.md``): ``R_WP`` = R_0, ``w_WP_P`` = w_0 (rad/s, F1), ``R_WD`` = R_d,
+        ``w_WD_D`` = w_d and ``alpha_WD_D`` = α_d (desired frame D), ``R_PD`` = R_0ᵀR_d,
+        ``w_WD_P`` = w̄_0 (eq. 17), ``w_tilde`` = w̃_0 (eq. 19), ``w_WP_P_cmd`` = w_0d (eq. 20),
+        ``alpha_WP_P_cmd`` = ẇ_0d, ``f_C_P`` = F_0d (N) and ``tau_C_P`` = τ_0d (N·m) on the AVA at
+        its COM C, in F1; ``e_p``, ``e_v`` (world, m and m/s) and ``e_R`` as in the paper.
+        """
+        R_WP = quat_to_rotmat(x[Q])
+        w_WP_P = x[W]
+        R_WD = quat_to_rotmat(ref[REF_Q])
+        w_WD_D, alpha_WD_D = ref[REF_W], ref[REF_ALPHA]
         # --- position, eq. (25) in z-up
-        e_p = x[P] - ref[REF_P]
-        e_v = x[V] - ref[REF_V]
+        e_p = x[P] - ref[REF_P]  # p_WC_W − p_d
+        e_v = x[V] - ref[REF_V]  # v_WC_W − v_d
         int_p = np.clip(int_p + e_p * dt, -self._int_p_lim, self._int_p_lim)
-        acc = ref[REF_A] - self._K3 * e_v - self._K4 * e_p - self._Ki * int_p
-        acc[2] += self._grav
-        F = self._m_t * (R.T @ acc)
+        a_WC_W_cmd = ref[REF_A] - self._K3 * e_v - self._K4 * e_p - self._Ki * int_p
+        a_WC_W_cmd[2] += self._grav
+        f_C_P = self._m_t * (R_WP.T @ a_WC_W_cmd)
         # --- attitude outer loop, eqs. (17)-(20)
-        Rt = R.T @ R_d  # R_0ᵀ R_d
-        E = Rt.T
-        e_R = 0.5 * vee(E - E.T)
+        R_PD = R_WP.T @ R_WD  # R_0ᵀ R_d
+        R_DP = R_PD.T
+        e_R = 0.5 * vee(R_DP - R_DP.T)
         int_R = np.clip(int_R + e_R * dt, -self._int_R_lim, self._int_R_lim)
-        w_bar = Rt @ w_d
+        w_WD_P = R_PD @ w_WD_D  # w̄_0
         w_tilde = -self._K_I1 * int_R - self._K_P1 * e_R
-        w_0d = np.clip(w_bar + w_tilde, -self._w_lim, self._w_lim)
-        # analytic derivative of w_0d
-        w_bar_dot = -cross3(w, w_bar) + Rt @ alpha_d
-        e_R_dot = 0.5 * (np.trace(Rt) * np.eye(3) - Rt) @ (w - w_bar)
+        w_WP_P_cmd = np.clip(w_WD_P + w_tilde, -self._w_lim, self._w_lim)  # w_0d
+        # analytic derivative of w_0d (in F1)
+        w_WD_P_dot = -cross3(w_WP_P, w_WD_P) + R_PD @ alpha_WD_D
+        e_R_dot = 0.5 * (np.trace(R_PD) * np.eye(3) - R_PD) @ (w_WP_P - w_WD_P)
         w_tilde_dot = -self._K_I1 * e_R - self._K_P1 * e_R_dot
-        w_0d_dot = np.where(np.abs(w_bar + w_tilde) < self._w_lim, w_bar_dot + w_tilde_dot, 0.0)
+        alpha_WP_P_cmd = np.where(np.abs(w_WD_P + w_tilde) < self._w_lim, w_WD_P_dot + w_tilde_dot, 0.0)
         # --- inner loop, eqs. (21)-(23)
-        tau = self._M_t @ w_0d_dot + cross3(w_0d, self._M_t @ w_0d) - self._K2 @ (w - w_0d)
-        return np.concatenate([F, tau]), w_0d, int_R, int_p
+        tau_C_P = (
+            self._M_t @ alpha_WP_P_cmd + cross3(w_WP_P_cmd, self._M_t @ w_WP_P_cmd) - self._K2 @ (w_WP_P - w_WP_P_cmd)
+        )
+        return np.concatenate([f_C_P, tau_C_P]), w_WP_P_cmd, int_R, int_p
 
     def _initialize(self, context, discrete_state):
         self._step(context, discrete_state, 0.0)
