@@ -43,6 +43,12 @@ from .plants import PlantPorts, add_simulated_plant
 class PayloadStateSource(LeafSystem):
     """Base for the FMU link on hardware: override :meth:`read`; the output holds the newest state.
 
+    .. pydrake_system::
+
+        name: PayloadStateSource
+        output_ports:
+        - payload_state
+
     Output ports:
       - ``payload_state`` (13): the newest state :meth:`read` returned (``ava_drake.state`` layout).
     """
@@ -65,6 +71,14 @@ class PayloadStateSource(LeafSystem):
 
 class FmuStandIn(LeafSystem):
     """SIL's FMU: the emulated plant's payload state, sampled and held every ``period`` (s).
+
+    .. pydrake_system::
+
+        name: FmuStandIn
+        input_ports:
+        - payload_state
+        output_ports:
+        - payload_state
 
     Input ports:
       - ``payload_state`` (13): the emulated plant's state, required.
