@@ -10,7 +10,15 @@
 from .builder import CONTROLLERS, PLANTS, AvaDiagram, build_diagram
 from .logfile import LogFile, load_log, save_log
 from .plants import PlantPorts
-from .run import DEFAULT_SIMULATOR_CONFIG, ExitStatus, SimResult, run_diagram, run_simulation, simulator_config
+from .run import (
+    DEFAULT_SIMULATOR_CONFIG,
+    ExitStatus,
+    SimResult,
+    raise_if_diverged,
+    run_diagram,
+    run_simulation,
+    simulator_config,
+)
 
 __all__ = [
     "build_diagram",
@@ -20,6 +28,7 @@ __all__ = [
     "PLANTS",
     "run_simulation",
     "run_diagram",
+    "raise_if_diverged",
     "simulator_config",
     "DEFAULT_SIMULATOR_CONFIG",
     "ExitStatus",

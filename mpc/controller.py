@@ -39,7 +39,7 @@ class MpcController(LeafSystem):
     δ = 0 is the old plan), and its duals seed OSQP. ``warm_start=False`` is a true cold
     start: the reference feedforward as the linearisation point and OSQP from zero. A solution is used
     under the policy shared with the bounded allocator (:func:`ava_drake.osqp_status.usable_solution`:
-    ``solved``, or ``solved inaccurate`` meeting every constraint row to 1e-3 in its units); otherwise
+    ``solved`` only, not ``solved inaccurate``); otherwise
     the previous plan, shifted, is applied instead (a *fallback*, counted in :attr:`fallbacks`).
     The reference over the horizon is previewed from the scenario's trajectory. Thrust limits
     and joint cones are enforced on the allocator's thrust vectors ``N⁺ u`` (see ``mpc/qp.py``).

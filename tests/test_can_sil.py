@@ -134,7 +134,10 @@ def test_telemetry_loss_marks_the_node_lost_and_reported(telemetry_loss):
     lost = t[started & (health[:, 0] < 0.5)]
     assert lost.size > 0
     t_lost, t_back = lost[0], lost[-1] + PERIOD
-    assert 2.1 - 2 * PERIOD <= t_lost <= 2.1 + 2 * PERIOD, t_lost
+    # Under load the Notifier thread delivers frames late; the injector (clocked by the bridge's updates) then
+    # also cuts frames sent just before 2 s, so the loss comes earlier: measured 2.0859 s = 2.1 - 3.6 periods
+    # with a second simulation sharing the 2 cores (CI), 2.09766 s alone.
+    assert 2.1 - 5 * PERIOD <= t_lost <= 2.1 + 2 * PERIOD, t_lost
     assert 3.0 <= t_back <= 3.0 + 3 * PERIOD, t_back
     assert lost.size == pytest.approx((t_back - t_lost) / PERIOD, abs=0.5)  # one unbroken stretch
 

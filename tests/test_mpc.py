@@ -312,10 +312,8 @@ def test_thrust_and_cone_limits_hold_on_the_allocators_thrust_vectors():
     # the first, far-from-nominal QPs may need more than osqp_max_iter: they fall back, are counted,
     # and the continued iterations converge within a few steps
     assert set(ctrl.statuses[-20:]) == {"solved"}
-    # a fallback is every step whose solution is not used (ava_drake.osqp_status): any status but
-    # "solved", except a "solved inaccurate" that meets the constraints to 1e-3 (measured: 1 of 3 here)
-    assert sum(s not in ("solved", "solved inaccurate") for s in ctrl.statuses) <= ctrl.fallbacks
-    assert ctrl.fallbacks <= sum(s != "solved" for s in ctrl.statuses)
+    # a fallback is every step whose solution is not used (ava_drake.osqp_status): any status but "solved"
+    assert ctrl.fallbacks == sum(s != "solved" for s in ctrl.statuses)
 
 
 @pytest.mark.parametrize(

@@ -212,8 +212,8 @@ class BoundedAllocator(LeafSystem):
     force direction too (measured on tetra4 losing a vehicle with the joint stops on: ρ = 1 flips
     it and runs away, ρ = 30, 100 and 300 recover with a largest attitude error of 20.5°, 19.2° and
     17.4°). A solution is used under the policy shared with the MPC
-    (:func:`ava_drake.osqp_status.usable_solution`: ``solved``, or ``solved inaccurate`` meeting the
-    limits to 1e-3 N); otherwise the pseudo-inverse allocation is used instead and counted
+    (:func:`ava_drake.osqp_status.usable_solution`: ``solved`` only, not ``solved inaccurate``); otherwise
+    the pseudo-inverse allocation is used instead and counted
     (:attr:`fallbacks`). :attr:`statuses` counts OSQP's statuses by OSQP's own names.
 
     Lost sub-aircraft (``sub_available`` = 0) are removed: their Y_i is fixed at 0 and the rest
