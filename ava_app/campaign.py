@@ -200,8 +200,6 @@ def _release(result: Any) -> None:
     measured 8 MB per MPC run of 0.5 s, 2.5 MB with this."""
     ava = getattr(result, "ava", None)
     if ava is not None:
-        if ava.recorder is not None:
-            ava.recorder.reset()
         for system in (ava.controller, ava.allocator, ava.recorder):
             if system is not None:
                 vars(system).clear()

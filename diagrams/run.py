@@ -221,7 +221,7 @@ def run_diagram(
         if monitor.status is not ExitStatus.COMPLETE or status.reason() != status.reason().kReachedBoundaryTime:
             break
     wall = time.perf_counter() - wall0
-    log = ava.recorder.log() if ava.recorder is not None else {}
+    log = ava.recorder.log(sim.get_context()) if ava.recorder is not None else {}
     summary: dict[str, object] = dict(summarize_run(log, ava.plant_assembly, scenario.failures)) if log else {}
     summary.update({"wall_time_s": wall, "sim_time_s": t, "realtime_factor": t / wall if wall > 0 else math.inf})
     summary["status"] = monitor.status.name

@@ -1,16 +1,22 @@
-"""Flight recorder: samples the closed loop into the log's arrays."""
+"""Flight recorder: samples the closed loop into the log's arrays, through Drake's own log sink."""
 
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
 from ..rotations import quat_to_rotmat_batch
 from ..state import PAYLOAD_STATE_SIZE, REFERENCE_SIZE, SUB_STATE_SIZE
 
 
-class FlightRecorder(LeafSystem):
-    """Samples the loop every ``period`` (default: the sub-aircraft rate loop) by a periodic publish.
+class FlightRecorder(Diagram):
+    """Samples the loop every ``period`` (default: the sub-aircraft rate loop) into a Drake ``VectorLogSink``.
+
+    A small diagram: a ``Multiplexer`` of its inputs feeding a ``VectorLogSink`` that publishes
+    periodically. The samples live in the sink's log, which Drake keeps per Context, so one built
+    diagram can run several times, or under several Contexts, each with its own log
+    (:meth:`log` takes the root context).
 
     .. pydrake_system::
 
@@ -44,48 +50,50 @@ class FlightRecorder(LeafSystem):
         super().__init__()
         self.n = n
         self.period = period
-        self._ports = {
-            "payload_state": self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE),
-            "sub_states": self.DeclareVectorInputPort("sub_states", SUB_STATE_SIZE * n),
-            "thrust": self.DeclareVectorInputPort("thrust", n),
-            "torque": self.DeclareVectorInputPort("torque", 3 * n),
-            "reference": self.DeclareVectorInputPort("reference", REFERENCE_SIZE),
-            "wrench_command": self.DeclareVectorInputPort("wrench_command", 6),
-            "thrust_command": self.DeclareVectorInputPort("thrust_command", n),
+        self._sizes = {
+            "payload_state": PAYLOAD_STATE_SIZE,
+            "sub_states": SUB_STATE_SIZE * n,
+            "thrust": n,
+            "torque": 3 * n,
+            "reference": REFERENCE_SIZE,
+            "wrench_command": 6,
+            "thrust_command": n,
         }
-        self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
-        self.reset()
+        b = DiagramBuilder()
+        mux = b.AddNamedSystem("samples_mux", Multiplexer(list(self._sizes.values())))
+        for i, name in enumerate(self._sizes):
+            b.ExportInput(mux.get_input_port(i), name)
+        self._sink = b.AddNamedSystem("log_sink", VectorLogSink(sum(self._sizes.values()), period))
+        b.Connect(mux.get_output_port(0), self._sink.get_input_port())
+        b.BuildInto(self)
+        offsets = np.cumsum([0, *self._sizes.values()])
+        self._slices = {k: slice(int(offsets[j]), int(offsets[j + 1])) for j, k in enumerate(self._sizes)}
 
-    def reset(self) -> None:
-        self._t: list[float] = []
-        self._rows: dict[str, list[np.ndarray]] = {k: [] for k in self._ports}
-        self._pairs = [(self._rows[k], p) for k, p in self._ports.items()]
+    def _samples(self, root_context: Context) -> tuple[np.ndarray, np.ndarray]:
+        log = self._sink.FindLog(root_context)  # the sink finds its own context in the root
+        t = np.asarray(log.sample_times()).copy()
+        data = np.asarray(log.data()).T.copy()  # [samples, size]
+        keep = np.concatenate([[True], np.diff(t) > 0]) if t.size else np.zeros(0, bool)  # a repeated publish
+        return t[keep], data[keep]
 
-    def _publish(self, context):
-        t = context.get_time()
-        if self._t and t <= self._t[-1]:
-            return  # a repeated publish at the same time (e.g. after Initialize)
-        self._t.append(t)
-        for rows, p in self._pairs:  # Eval returns a fresh array (a copy of the port's value)
-            rows.append(p.Eval(context))
+    def num_samples(self, root_context: Context) -> int:
+        return max(0, len(self._samples(root_context)[0]) - 1)
 
-    @property
-    def num_samples(self) -> int:
-        return max(0, len(self._t) - 1)
-
-    def log(self) -> dict[str, np.ndarray]:
-        """The log arrays (names and shapes as in the README's "Log format")."""
-        K, n = self.num_samples, self.n
+    def log(self, root_context: Context) -> dict[str, np.ndarray]:
+        """The log arrays of the run in ``root_context`` (names and shapes as in the README's "The log")."""
+        times, data = self._samples(root_context)
+        K, n = max(0, len(times) - 1), self.n
         if K == 0:
             raise RuntimeError("the recorder holds fewer than 2 samples; simulate for at least one period")
-        t = np.array(self._t[:K])
-        x = np.array(self._rows["payload_state"][:K])
-        subs = np.array(self._rows["sub_states"][:K]).reshape(K, n, SUB_STATE_SIZE)
-        ref = np.array(self._rows["reference"][:K])
+        rows = {k: data[:, sl] for k, sl in self._slices.items()}
+        t = times[:K]
+        x = rows["payload_state"][:K]
+        subs = rows["sub_states"][:K].reshape(K, n, SUB_STATE_SIZE)
+        ref = rows["reference"][:K]
         # held (discrete) values: the one read at t_k+1 is the one applied over [t_k, t_k+1)
-        held = {k: np.array(self._rows[k][1 : K + 1]) for k in ("thrust", "torque", "wrench_command")}
+        held = {k: rows[k][1 : K + 1] for k in ("thrust", "torque", "wrench_command")}
         # the allocator is direct feedthrough: what the PX4 loop sampled at t_k is what we read at t_k
-        held["thrust_command"] = np.array(self._rows["thrust_command"][:K])
+        held["thrust_command"] = rows["thrust_command"][:K]
         R0 = quat_to_rotmat_batch(x[:, 3:7])
         R_sub = quat_to_rotmat_batch(subs[:, :, 0:4].reshape(K * n, 4)).reshape(K, n, 3, 3)
         R0_ref = quat_to_rotmat_batch(ref[:, 9:13])
