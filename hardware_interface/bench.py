@@ -42,13 +42,18 @@ def can_throughput(frames: int = 20000) -> dict[str, float]:
     return out
 
 
-def setpoint_latency(samples: int = 5000) -> np.ndarray:
-    """Wall time (s) from a setpoint's encode + send until a node's non-blocking drain decoded it."""
+def _virtual_link(name: str) -> tuple[Codec, can.BusABC, can.BusABC, np.ndarray]:
+    """The prototype's codec, a sender and a receiver on a fresh virtual channel, and a setpoint attitude."""
     codec = Codec(load_assembly("prototype"))
-    ch = f"bench-latency-{id(codec)}"
+    ch = f"{name}-{id(codec)}"
     tx = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
     rx = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
-    R = rpy_to_rotmat(np.array([0.0, 0.0, 0.5]))
+    return codec, tx, rx, rpy_to_rotmat(np.array([0.0, 0.0, 0.5]))
+
+
+def setpoint_latency(samples: int = 5000) -> np.ndarray:
+    """Wall time (s) from a setpoint's encode + send until a node's non-blocking drain decoded it."""
+    codec, tx, rx, R = _virtual_link("bench-latency")
     lat = np.empty(samples)
     try:
         for k in range(samples):
@@ -64,10 +69,7 @@ def setpoint_latency(samples: int = 5000) -> np.ndarray:
 
 def telemetry_latency(samples: int = 2000) -> np.ndarray:
     """Wall time (s) from a node's telemetry send until the bridge's Notifier thread has stored it."""
-    codec = Codec(load_assembly("prototype"))
-    ch = f"bench-notifier-{id(codec)}"
-    tx = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
-    rx = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    codec, tx, rx, R = _virtual_link("bench-notifier")
     store = TelemetryStore(codec, [1, 2, 3])
     got = threading.Event()
 
@@ -76,7 +78,6 @@ def telemetry_latency(samples: int = 2000) -> np.ndarray:
             got.set()
 
     notifier = can.Notifier(rx, [store, Probe()], timeout=0.001)
-    R = rpy_to_rotmat(np.array([0.0, 0.0, 0.5]))
     lat = np.empty(samples)
     try:
         for k in range(samples):
