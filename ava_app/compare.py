@@ -59,16 +59,10 @@ def seeded(scenario: Scenario, seed: int) -> Scenario:
 
 def run_metrics(result: SimResult) -> dict[str, Any]:
     """The comparison's figures for one run (:func:`ava_drake.metrics.comparison_metrics` of its log)."""
-    ctrl = result.ava.controller
+    stats = result.controller_statistics
     return {
         "status": result.status.name,
-        **comparison_metrics(
-            result.log,
-            result.summary,
-            result.sim_time,
-            getattr(ctrl, "step_times", []),
-            int(getattr(ctrl, "fallbacks", 0)),
-        ),
+        **comparison_metrics(result.log, result.summary, result.sim_time, stats.step_times, stats.fallbacks),
     }
 
 

@@ -46,6 +46,14 @@ def status_name(result: Any) -> str:
     return str(result.info.status)
 
 
+def status_label(value: int) -> str:
+    """A readable label of an OSQP ``status_val`` as kept in a Context (``"solved"``, ``"max iter reached"``,
+    ...; ``"none"`` for 0, a step without a QP), from osqp's enum names."""
+    if int(value) == 0:
+        return "none"
+    return osqp.SolverStatus(int(value)).name.removeprefix("OSQP_").replace("_", " ").lower()
+
+
 def usable_solution(result: Any) -> bool:
     """Whether to use ``result.x``: the policy of this module's docstring (``solved`` and a finite x)."""
     x = result.x

@@ -85,7 +85,7 @@ def closed_loop(n: int, duration: float, scenario: str = "hover") -> dict[str, A
     total = time.perf_counter() - t0
     if not r.ok:
         raise AvaInputError(f"bench: the n = {n} closed loop stopped early: {r.message}")
-    steps = np.array(r.ava.controller.step_times) * 1e3  # type: ignore[attr-defined]
+    steps = r.controller_statistics.step_times * 1e3  # ms, from the run's Context
     return {
         "n": n,
         "sim_s": r.sim_time,

@@ -15,8 +15,9 @@ bus to real PX4s) registers a factory and is picked by the same argument — the
 is never copied.
 
 Controller factory contract: ``factory(controller_assembly, scenario) -> LeafSystem`` with
-input ports ``payload_state`` (13) and ``reference`` (19) and output port
-``wrench_command`` (6, F1).
+input ports ``payload_state`` (13) and ``reference`` (19), output ports ``wrench_command``
+(6, F1) and ``controller_statistics`` (9, ``ava_drake.systems.statistics``), and a ``period``
+attribute (s), at which the statistics are logged.
 
 Plant factory contract: ``factory(builder, plant_assembly, scenario) -> PlantPorts``: it
 adds its systems and returns the ports that the controller side connects to.
@@ -28,7 +29,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+import numpy as np
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import VectorLogSink
 
 from ava_drake.errors import AvaInputError
 from ava_drake.params import Assembly
@@ -43,6 +46,7 @@ from ava_drake.systems import (
 )
 from ava_drake.systems.allocator import BoundedAllocator
 from ava_drake.systems.faults import FailureMonitor, SafeModeReference
+from ava_drake.systems.statistics import STATISTICS_SIZE, ControllerStatistics, statistics_from_samples
 from ava_drake.visualization import MeshcatAssemblyVisualizer
 from mpc import MpcController
 
@@ -86,6 +90,35 @@ class AvaDiagram:
     plant: PlantPorts
     sensor: PayloadStateSensor | None
     visualizer: Any = None
+    statistics_log: VectorLogSink | None = None
+    allocation_log: VectorLogSink | None = None  # the bounded allocator's allocation_status, per log period
+
+    def new_context(self, disturbance_seed: int | None = None, noise_seed: int | None = None) -> Context:
+        """A fresh root Context flying the given disturbance and noise seeds (the scenario's by default).
+
+        The seeds are Context parameters, so one built diagram flies every seed of a campaign."""
+        context = self.diagram.CreateDefaultContext()
+        dist = self.plant.systems.get("disturbance")
+        if disturbance_seed is not None and dist is not None:
+            dist.set_seed(context, disturbance_seed)
+        if noise_seed is not None and self.sensor is not None:
+            self.sensor.set_seed(context, noise_seed)
+        return context
+
+    def controller_statistics(self, root_context: Context) -> ControllerStatistics:
+        """The payload controller's statistics of the run in ``root_context`` (its log sink, then its state now)."""
+        port = self.controller.GetOutputPort("controller_statistics")
+        final = port.Eval(self.controller.GetMyContextFromRoot(root_context))
+        if self.statistics_log is None:
+            return statistics_from_samples(final.reshape(1, -1))
+        data = self.statistics_log.FindLog(root_context).data().T
+        return statistics_from_samples(data, final)
+
+    def allocation_fallbacks(self, root_context: Context) -> int | None:
+        """Logged samples (one per log period) at which the bounded allocator fell back to N⁺; None without it."""
+        if self.allocation_log is None:
+            return None
+        return int(np.count_nonzero(self.allocation_log.FindLog(root_context).data()[1] > 0.5))
 
     def close(self) -> None:
         """Release what the plant side holds (Notifier threads, buses); safe to call twice."""
@@ -172,6 +205,17 @@ def build_diagram(
         builder.Connect(ctrl.GetOutputPort("wrench_command"), recorder.GetInputPort("wrench_command"))
         builder.Connect(alloc.GetOutputPort("thrust_command"), recorder.GetInputPort("thrust_command"))
 
+    stats_log = alloc_log = None
+    if record and alloc.HasOutputPort("allocation_status"):
+        period = plant_asm.px4.rate_period if log_period is None else log_period
+        alloc_log = builder.AddNamedSystem("allocation_status_log", VectorLogSink(2, period))
+        builder.Connect(alloc.GetOutputPort("allocation_status"), alloc_log.get_input_port())
+    if record:
+        stats_log = builder.AddNamedSystem(
+            "controller_statistics_log", VectorLogSink(STATISTICS_SIZE, float(ctrl.period))
+        )
+        builder.Connect(ctrl.GetOutputPort("controller_statistics"), stats_log.get_input_port())
+
     viz = None
     if meshcat is not None and ports.sub_states is not None:
         viz = builder.AddNamedSystem(
@@ -185,5 +229,6 @@ def build_diagram(
     diagram = builder.Build()
     diagram.set_name(f"ava_{controller}_{plant}")
     return AvaDiagram(
-        diagram, plant_asm, ctrl_asm, scenario, controller, plant, ctrl, alloc, ref, recorder, ports, sensor, viz
-    )
+        diagram, plant_asm, ctrl_asm, scenario, controller, plant, ctrl, alloc, ref, recorder, ports, sensor, viz,
+        stats_log, alloc_log,
+    )  # fmt: skip

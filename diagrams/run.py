@@ -26,6 +26,7 @@ from ava_drake.errors import AvaInputError, SimulationDiverged
 from ava_drake.metrics import summarize_run
 from ava_drake.params import Assembly
 from ava_drake.scenarios import Scenario
+from ava_drake.systems.statistics import ControllerStatistics
 
 from .builder import AvaDiagram, build_diagram
 
@@ -72,7 +73,7 @@ class ExitStatus(enum.Enum):
 @dataclass
 class SimResult:
     """One run: its log (README, "The log"), summary (:func:`ava_drake.metrics.summarize_run` plus timing),
-    why it ended, and the diagram it ran (its systems hold the controller's statistics)."""
+    why it ended, the diagram it ran and its controller's statistics (read from the run's Context)."""
 
     log: dict[str, np.ndarray]
     summary: dict[str, object]
@@ -81,6 +82,8 @@ class SimResult:
     wall_time: float  # s
     sim_time: float  # s
     ava: AvaDiagram
+    controller_statistics: ControllerStatistics  # steps, fallbacks, per-update times (from the run's Context)
+    allocation_fallbacks: int | None = None  # logged samples where the bounded allocator used N⁺ (None: pinv)
     can: dict[str, object] | None = None  # the CAN bus statistics of a SIL run (ava_app.sil.run_sil)
 
     @property
@@ -201,10 +204,14 @@ def run_diagram(
     config: SimulatorConfig = DEFAULT_SIMULATOR_CONFIG,
     progress: Callable[[float, float], None] | None = None,
     chunk: float = 0.5,
+    context: Context | None = None,
 ) -> SimResult:
-    """Simulate a built diagram over its scenario's duration, checking the envelope at every step."""
+    """Simulate a built diagram over its scenario's duration, checking the envelope at every step.
+
+    ``context``: the root Context to fly (``ava.new_context(...)``, other seeds, say); a fresh default one
+    when None. Each run keeps everything it changes in its Context, so a diagram runs any number of times."""
     scenario = ava.scenario
-    sim = Simulator(ava.diagram)
+    sim = Simulator(ava.diagram) if context is None else Simulator(ava.diagram, context)
     ApplySimulatorConfig(config, sim)
     monitor = _Monitor(ava)
     sim.set_monitor(monitor)
@@ -226,7 +233,9 @@ def run_diagram(
     summary.update({"wall_time_s": wall, "sim_time_s": t, "realtime_factor": t / wall if wall > 0 else math.inf})
     summary["status"] = monitor.status.name
     msg = monitor.message or f"completed {t:.2f} s"
-    return SimResult(log, summary, monitor.status, msg, wall, t, ava)
+    root = sim.get_context()
+    stats = ava.controller_statistics(root)
+    return SimResult(log, summary, monitor.status, msg, wall, t, ava, stats, ava.allocation_fallbacks(root))
 
 
 def raise_if_diverged(result: SimResult) -> SimResult:

@@ -5,8 +5,8 @@ in (registered in ``diagrams.builder.CONTROLLERS``). Settings: ``mpc/mpc.yaml``.
 """
 
 from .config import MpcConfig, load_mpc_config
-from .controller import MpcController
+from .controller import MpcController, MpcMemory, MpcStepper
 from .model import PayloadModel
 from .qp import LtvMpcQp
 
-__all__ = ["MpcController", "MpcConfig", "load_mpc_config", "PayloadModel", "LtvMpcQp"]
+__all__ = ["MpcController", "MpcMemory", "MpcStepper", "MpcConfig", "load_mpc_config", "PayloadModel", "LtvMpcQp"]

@@ -16,7 +16,7 @@ from ava_drake.params import Assembly
 from ava_drake.trajectories import Trajectory
 
 from .config import MpcConfig
-from .controller import MpcController
+from .controller import MpcController, MpcStepper
 
 __all__ = ["WARMUP_STEPS", "step_times"]
 
@@ -31,10 +31,11 @@ def step_times(
     t0 = time.perf_counter()
     ctrl = MpcController(assembly, trajectory, cfg)
     setup = time.perf_counter() - t0
+    stepper = MpcStepper(ctrl)  # the controller's own Context, updated as a simulator would
     for t, xk in zip(ts, x, strict=True):
-        ctrl.compute(float(t), xk)
+        stepper.step(float(t), xk)
     w = WARMUP_STEPS
-    st = np.array(ctrl.step_times[w:]) * 1e3
+    st = np.array(stepper.step_times[w:]) * 1e3
     return {
         "steps": int(len(st)),
         "horizon": cfg.horizon,
@@ -47,7 +48,7 @@ def step_times(
         "setup_s": setup,
         "step_median_ms": float(np.median(st)),
         "step_p99_ms": float(np.percentile(st, 99)),
-        "phase_median_ms": {k: float(np.median(np.array(v[w:]) * 1e3)) for k, v in ctrl.phase_times.items()},
-        "osqp_iterations_median": float(np.median(ctrl.iterations[w:])),
-        "fallbacks": ctrl.fallbacks,
+        "phase_median_ms": {k: float(np.median(np.array(v[w:]) * 1e3)) for k, v in stepper.phase_times.items()},
+        "osqp_iterations_median": float(np.median(stepper.iterations[w:])),
+        "fallbacks": stepper.fallbacks,
     }

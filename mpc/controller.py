@@ -4,19 +4,31 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
+from ava_drake.osqp_status import status_label
 from ava_drake.params import Assembly
 from ava_drake.rotations import quat_to_rotmat, quat_to_rotmat_batch, so3_log_batch, so3_right_jacobian_inv_batch
 from ava_drake.state import PAYLOAD_STATE_SIZE, REFERENCE_SIZE, P, Q, V, W
+from ava_drake.systems.statistics import (
+    FALLBACKS,
+    ITERATIONS,
+    PHASE_NAMES,
+    PHASES,
+    STATUS,
+    STEP_TIME,
+    declare_statistics,
+    next_statistics,
+)
 from ava_drake.trajectories import Trajectory
 
 from .config import MpcConfig, load_mpc_config
 from .model import NDX, NU, PayloadModel
-from .qp import LtvMpcQp
+from .qp import LtvMpcQp, QpStart, SolveInfo
 
 
 class MpcController(LeafSystem):
@@ -30,6 +42,7 @@ class MpcController(LeafSystem):
         - reference
         output_ports:
         - wrench_command
+        - controller_statistics
 
     Every period: roll the CasADi model (``mpc/model.py``, physics from ``ava_drake.eom``)
     forward from the measured state under the previous plan, linearise it along that
@@ -40,7 +53,9 @@ class MpcController(LeafSystem):
     start: the reference feedforward as the linearisation point and OSQP from zero. A solution is used
     under the policy shared with the bounded allocator (:func:`ava_drake.osqp_status.usable_solution`:
     ``solved`` only, not ``solved inaccurate``); otherwise
-    the previous plan, shifted, is applied instead (a *fallback*, counted in :attr:`fallbacks`).
+    the previous plan, shifted, is applied instead (a *fallback*, counted in the statistics). After a
+    fallback the next solve starts from OSQP's unfinished iterate, not from the shifted plan's duals:
+    the real-time iteration goes on where it stopped.
     The reference over the horizon is previewed from the scenario's trajectory. Thrust limits
     and joint cones are enforced on the allocator's thrust vectors ``N⁺ u`` (see ``mpc/qp.py``).
     The model is the controller's copy of the assembly; it leaves out the sub-aircraft attitude
@@ -53,9 +68,14 @@ class MpcController(LeafSystem):
 
     Output ports:
       - ``wrench_command`` (6): u_0d = (F_0d in N, tau_0d in N·m), F1, held between updates.
+      - ``controller_statistics`` (9): steps, fallbacks, OSQP iterations and status of the latest
+        update, its wall time (s) and phase times (s) (``ava_drake.systems.statistics``).
 
-    Statistics (Python attributes, one simulation per instance): :attr:`step_times` (s),
-    :attr:`iterations`, :attr:`statuses` (OSQP's own status names), :attr:`fallbacks`.
+    State, all in the Context (discrete): the held wrench; the plan (N×6: N, N·m) and the time it
+    was made (s); OSQP's start for the next solve (its duals, the unfinished iterate after a
+    fallback, its rho); the statistics. :class:`MpcMemory` is that state as one value. The OSQP
+    workspace and the CasADi functions are caches: every solve is seeded from the Context, so
+    one built diagram runs twice, or under several Contexts, with identical results.
     """
 
     def __init__(
@@ -64,6 +84,7 @@ class MpcController(LeafSystem):
         super().__init__()
         self.cfg = cfg = config or load_mpc_config()
         self.warm_start = warm_start
+        self.period = cfg.period  # s, of the periodic update
         self.assembly = assembly
         self.trajectory = trajectory
         self.model = PayloadModel(assembly, cfg.dt, cfg.horizon)
@@ -95,20 +116,50 @@ class MpcController(LeafSystem):
         u_h = np.array([0, 0, self._m_t * self._g, 0, 0, 0.0])
         _, A_h, B_h = self.model.linearize(x_h, np.tile(u_h, (N, 1)))
         self._P_N = scipy.linalg.solve_discrete_are(A_h[0], B_h[0], self._Qx, self._Ru)
-        self._plan: np.ndarray | None = None
-        self._plan_t = 0.0
-        self.step_times: list[float] = []
-        self.iterations: list[int] = []
-        self.statuses: list[str] = []
-        self.fallbacks = 0
-        self.phase_times: dict[str, list[float]] = {"linearize": [], "cost": [], "qp_update": [], "qp_solve": []}
-
-        self._xd = self.DeclareDiscreteState(BasicVector(np.zeros(NU)))
+        start = self.qp.initial_start()
+        # discrete-state groups (the Context's copy of MpcMemory, plus the held wrench and statistics)
+        self._xd = self.DeclareDiscreteState(BasicVector(np.zeros(NU)))  # wrench, N and N·m
+        self._meta = self.DeclareDiscreteState(BasicVector(np.array([0.0, 0.0, 0.0, start.rho])))
+        self._plan_index = self.DeclareDiscreteState(BasicVector(np.zeros(NU * N)))
+        self._x_index = self.DeclareDiscreteState(BasicVector(start.x))
+        self._y_index = self.DeclareDiscreteState(BasicVector(start.y))
+        self._stats = declare_statistics(self)
         self._state_port = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
         self._ref_port = self.DeclareVectorInputPort("reference", REFERENCE_SIZE)
         self.DeclarePeriodicDiscreteUpdateEvent(cfg.period, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
-        self.DeclareVectorOutputPort("wrench_command", NU, self._calc, prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "wrench_command", NU, self._calc, prerequisites_of_calc={self.discrete_state_ticket(self._xd)}
+        )
+
+    # ----------------------------------------------------------------- the memory
+
+    def initial_memory(self) -> MpcMemory:
+        """The memory before the first step: no plan, OSQP from zero at its initial rho."""
+        start = self.qp.initial_start()
+        return MpcMemory(None, 0.0, start, False)
+
+    def memory(self, root_context: Context) -> MpcMemory:
+        """The controller's memory as kept in ``root_context`` (a diagram's root Context, or its own): a copy."""
+        m = self.memory_of(self.GetMyContextFromRoot(root_context))
+        plan = None if m.plan is None else m.plan.copy()
+        return MpcMemory(plan, m.plan_t, QpStart(m.start.x.copy(), m.start.y.copy(), m.start.rho), m.continue_iterate)
+
+    def set_memory(self, root_context: Context, memory: MpcMemory) -> None:
+        """Write ``memory`` into ``root_context`` (tests: a plan taken as made at another time, say)."""
+        ctx = self.GetMyContextFromRoot(root_context)
+        state = ctx.get_mutable_discrete_state()
+        self._write_memory(state, memory)
+
+    def _write_memory(self, state: DiscreteValues, memory: MpcMemory) -> None:
+        has_plan = memory.plan is not None
+        state.get_mutable_vector(self._meta).SetFromVector(
+            [float(has_plan), memory.plan_t, float(memory.continue_iterate), memory.start.rho]
+        )
+        if has_plan:
+            state.get_mutable_vector(self._plan_index).SetFromVector(np.asarray(memory.plan).reshape(-1))
+        state.get_mutable_vector(self._x_index).SetFromVector(memory.start.x)
+        state.get_mutable_vector(self._y_index).SetFromVector(memory.start.y)
 
     # ----------------------------------------------------------------- the step
 
@@ -120,23 +171,28 @@ class MpcController(LeafSystem):
         tau = alpha @ self._M_t.T + np.cross(w, w @ self._M_t.T)  # [K, 3] batch: numpy broadcasts
         return np.concatenate([F, tau], axis=1)
 
-    def compute(self, t: float, x_meas: np.ndarray) -> np.ndarray:
-        """One MPC step at time t (s) from the measured ``payload_state``; returns the wrench."""
+    def step(self, memory: MpcMemory, t: float, x_meas: np.ndarray) -> MpcStep:
+        """One MPC step at time t (s) from the measured ``payload_state`` and the memory of the steps
+        before; returns the wrench, the new memory and the solve's record. A pure function of its
+        arguments (the OSQP workspace is seeded from ``memory``)."""
         N, dt = self.N, self.cfg.dt
-        tic = time.perf_counter()
         R = quat_to_rotmat(x_meas[Q])
         x0 = self.model.pack(x_meas[P], x_meas[V], R, x_meas[W])
         refs = self.trajectory.eval_many(t + dt * np.arange(N + 1))
         R_ref = quat_to_rotmat_batch(refs[:, 9:13])
         # the wrench of stage k is held over [t_k, t_k+1): its feedforward is taken at the midpoint
         refs_mid = self.trajectory.eval_many(t + dt * (np.arange(N) + 0.5))
-        if self._plan is None or not self.warm_start:
+        start = memory.start
+        if memory.plan is None or not self.warm_start:
             # cold: linearise about the reference's feedforward (no memory of the last solve)
             U_nom = self._feedforward(refs_mid, quat_to_rotmat_batch(refs_mid[:, 9:13]))
         else:
-            s = int(math.floor((t - self._plan_t) / dt + 1e-9))
-            U_nom = self._plan[np.minimum(np.arange(N) + s, N - 1)]
-            self.qp.shift_duals(s)
+            s = int(math.floor((t - memory.plan_t) / dt + 1e-9))
+            U_nom = memory.plan[np.minimum(np.arange(N) + s, N - 1)]
+            if not memory.continue_iterate:
+                # the nominal is the previous plan (shifted), so δ = 0 is the primal guess; the duals
+                # (which constraints are active, at what price) move with it
+                start = QpStart(np.zeros(self.qp.nz), self.qp.shift_duals(start.y, s), start.rho)
         t1 = time.perf_counter()
         X, A, B = self.model.linearize(x0, U_nom)
         t2 = time.perf_counter()
@@ -160,39 +216,113 @@ class MpcController(LeafSystem):
         t3 = time.perf_counter()
         self.qp.update(A, B, H_x, g_x, H_u, g_u, U_nom, self._Tmin, self._Tmax)
         t4 = time.perf_counter()
-        z, info = self.qp.solve()
+        z, info, end = self.qp.solve(start)
         t5 = time.perf_counter()
-        for key, dt_ in zip(self.phase_times, (t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
-            self.phase_times[key].append(dt_)
-        self.iterations.append(info.iterations)
-        self.statuses.append(info.status)
         if info.solved:
             _, dU = self.qp.split(z)
             U = U_nom + dU
+            # the next solve starts from this solution's duals (shifted then)
+            new = MpcMemory(U, t, QpStart(np.zeros(self.qp.nz), end.y, end.rho), False)
         else:
-            self.fallbacks += 1
             U = U_nom  # the previous plan, shifted
-        self._plan, self._plan_t = U, t
-        self.step_times.append(time.perf_counter() - tic)
-        return U[0].copy()
+            # the next solve goes on from OSQP's unfinished iterate (real-time iteration)
+            new = MpcMemory(U, t, end, True)
+        return MpcStep(U[0].copy(), new, info, (t2 - t1, t3 - t2, t4 - t3, t5 - t4))
 
-    def _update(self, context, discrete_state):
-        u = self.compute(context.get_time(), self._state_port.Eval(context))
-        discrete_state.get_mutable_vector(self._xd).SetFromVector(u)
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        tic = time.perf_counter()
+        out = self.step(self.memory_of(context), context.get_time(), self._state_port.Eval(context))
+        self._write_memory(discrete_state, out.memory)
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(out.wrench)
+        stats = next_statistics(
+            context.get_discrete_state(self._stats).get_value(),
+            time.perf_counter() - tic,
+            iterations=out.info.iterations,
+            status=out.info.status_value,
+            fallback=not out.info.solved,
+            phases=out.phases,
+        )
+        discrete_state.get_mutable_vector(self._stats).SetFromVector(stats)
 
-    def _calc(self, context, output):
+    def memory_of(self, context: Context) -> MpcMemory:
+        """The memory in this system's own (sub)context (views of the Context's vectors: read, do not keep)."""
+        meta = context.get_discrete_state(self._meta).get_value()
+        plan = context.get_discrete_state(self._plan_index).get_value().reshape(self.N, NU) if meta[0] else None
+        x = context.get_discrete_state(self._x_index).get_value()
+        y = context.get_discrete_state(self._y_index).get_value()
+        return MpcMemory(plan, float(meta[1]), QpStart(x, y, float(meta[3])), bool(meta[2]))
+
+    def _calc(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(context.get_discrete_state(self._xd).get_value())
 
-    def stats(self) -> dict[str, float]:
-        """Compute time per step (median, p99, s), QP iterations, fallbacks."""
-        st = np.array(self.step_times) if self.step_times else np.array([np.nan])
-        it = np.array(self.iterations) if self.iterations else np.array([0])
-        return {
-            "steps": len(self.step_times),
-            "step_time_median_s": float(np.median(st)),
-            "step_time_p99_s": float(np.percentile(st, 99)),
-            "qp_iterations_median": float(np.median(it)),
-            "fallbacks": self.fallbacks,
-            "variables": self.qp.nz,
-            "constraints": self.qp.m,
-        }
+
+@dataclass(frozen=True)
+class MpcMemory:
+    """What one MPC step hands the next (kept in the Context's discrete state)."""
+
+    plan: np.ndarray | None  # [N, 6] N and N·m, the last plan (None before the first step)
+    plan_t: float  # s, when it was made
+    start: QpStart  # OSQP's start for the next solve (duals of the last solution, or its unfinished iterate)
+    continue_iterate: bool  # the last solve failed: go on from its iterate, unshifted
+
+
+@dataclass(frozen=True)
+class MpcStep:
+    """One step's result: the wrench to apply, the memory for the next step, the solve's record."""
+
+    wrench: np.ndarray  # (6,) N and N·m, F1
+    memory: MpcMemory
+    info: SolveInfo
+    phases: tuple[float, float, float, float]  # s: linearise, cost, QP update, QP solve
+
+
+class MpcStepper:
+    """Drives one :class:`MpcController` step by step outside a diagram, through its own Context.
+
+    Each :meth:`step` fixes the inputs, sets the time and applies the controller's periodic update
+    to the Context, exactly as a simulator would (no initialisation event: the first step is the
+    first periodic one). For tests and benchmarks: the statistics come from the Context as well.
+    """
+
+    def __init__(self, controller: MpcController):
+        self.controller = controller
+        self.context = controller.CreateDefaultContext()
+        self._x_port = controller.GetInputPort("payload_state")
+        self._ref_port = controller.GetInputPort("reference")
+        self.iterations: list[int] = []
+        self.statuses: list[str] = []
+        self.step_times: list[float] = []  # s
+        self.phase_times: dict[str, list[float]] = {name: [] for name in PHASE_NAMES}
+
+    def step(self, t: float, x_meas: np.ndarray) -> np.ndarray:
+        """One periodic update at time t (s) from ``payload_state`` x_meas; returns the wrench (N, N·m)."""
+        c = self.controller
+        self.context.SetTime(t)
+        self._x_port.FixValue(self.context, np.asarray(x_meas, dtype=float))
+        self._ref_port.FixValue(self.context, c.trajectory.eval_many(np.array([t]))[0])
+        update = c.EvalUniquePeriodicDiscreteUpdate(self.context)
+        self.context.SetDiscreteState(update)
+        s = self.statistics
+        self.iterations.append(int(s[ITERATIONS]))
+        self.statuses.append(status_label(int(s[STATUS])))
+        self.step_times.append(float(s[STEP_TIME]))
+        for j, name in enumerate(PHASE_NAMES):
+            self.phase_times[name].append(float(s[PHASES][j]))
+        return c.GetOutputPort("wrench_command").Eval(self.context).copy()
+
+    @property
+    def statistics(self) -> np.ndarray:
+        """The ``controller_statistics`` vector (``ava_drake.systems.statistics``) now."""
+        return self.controller.GetOutputPort("controller_statistics").Eval(self.context)
+
+    @property
+    def fallbacks(self) -> int:
+        return int(self.statistics[FALLBACKS])
+
+    @property
+    def memory(self) -> MpcMemory:
+        return self.controller.memory(self.context)
+
+    @memory.setter
+    def memory(self, memory: MpcMemory) -> None:
+        self.controller.set_memory(self.context, memory)

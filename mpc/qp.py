@@ -56,9 +56,22 @@ class _Template:
 @dataclass
 class SolveInfo:
     status: str  # OSQP's own name of its status ("solved", "solved inaccurate", ...)
+    status_value: int  # OSQP's status_val (osqp.SolverStatus)
     iterations: int
     solved: bool  # the solution is used (ava_drake.osqp_status.usable_solution)
     solve_time: float  # s, OSQP's own setup-free solve time
+
+
+@dataclass(frozen=True)
+class QpStart:
+    """Where OSQP starts: primal ``x`` (nz), dual ``y`` (m) and the step size ``rho`` (OSQP adapts it).
+
+    The caller keeps it (the MPC: in its Context) and hands it back; nothing of one solve carries
+    over to the next inside the solver, so two Contexts sharing one :class:`LtvMpcQp` never meet."""
+
+    x: np.ndarray
+    y: np.ndarray
+    rho: float
 
 
 class LtvMpcQp:
@@ -171,9 +184,13 @@ class LtvMpcQp:
             check_termination=1,
             **(osqp_settings or {}),
         )
-        self._x = np.zeros(self.nz)
-        self._y = np.zeros(self.m)
-        self._failed_last = False
+        # osqp keeps the current rho (after its adaptation) in its settings; there is no public getter
+        self.rho0 = float(self.solver._solver.get_settings().rho)
+        self._rho = self.rho0  # the rho the workspace is factorised with now (a cache of the caller's start)
+
+    def initial_start(self) -> QpStart:
+        """The start of the first solve: zeros, OSQP's initial rho."""
+        return QpStart(np.zeros(self.nz), np.zeros(self.m), self.rho0)
 
     # ----------------------------------------------------------------- per-step data
 
@@ -226,35 +243,46 @@ class LtvMpcQp:
         l = np.concatenate([np.zeros(self.n_dyn), lo.reshape(-1)])
         u = np.concatenate([np.zeros(self.n_dyn), hi.reshape(-1)])
         q = np.concatenate([g_x.reshape(-1), g_u.reshape(-1)])
-        self.solver.update(Px=self.P.data(Pv), Ax=self.A.data(Av), q=q, l=l, u=u)
+        # A new P or A makes OSQP unscale everything it stores with the old scaling, recompute the scaling
+        # (its cost factor from P and the stored q) and rescale: the stored q would carry the previous
+        # step's scaling into this one, a history no Context holds. So q is zeroed first (exact in any
+        # scaling), the scaling becomes a function of this step's P and A alone, and q, l, u then enter
+        # scaled by it: the workspace after update() depends on this step's data only.
+        self.solver.update(q=np.zeros(self.nz))
+        self.solver.update(Px=self.P.data(Pv), Ax=self.A.data(Av))
+        self.solver.update(q=q, l=l, u=u)
 
-    def shift_duals(self, stages: int) -> None:
-        """Move the stored duals ``stages`` stages earlier, as the plan they belong to was shifted."""
+    def shift_duals(self, y: np.ndarray, stages: int) -> np.ndarray:
+        """Duals ``y`` moved ``stages`` stages earlier, as the plan they belong to was shifted."""
         if stages <= 0:
-            return
+            return y
         N, s = self.N, min(stages, self.N)
-        dyn = self._y[: self.n_dyn].reshape(N, -1)
-        thr = self._y[self.n_dyn :].reshape(self.Nc, -1)
+        dyn = y[: self.n_dyn].reshape(N, -1)
+        thr = y[self.n_dyn :].reshape(self.Nc, -1)
         s = min(s, self.Nc)
         dyn = np.concatenate([dyn[s:], np.repeat(dyn[-1:], s, axis=0)])
         thr = np.concatenate([thr[s:], np.repeat(thr[-1:], s, axis=0)])
-        self._y = np.concatenate([dyn.reshape(-1), thr.reshape(-1)])
+        return np.concatenate([dyn.reshape(-1), thr.reshape(-1)])
 
-    def solve(self) -> tuple[np.ndarray, SolveInfo]:
-        """Solve; returns (z, info). The status is checked by the caller through ``info.solved``."""
-        if self.warm and not self._failed_last:
-            # the nominal already is the previous plan (shifted), so δ = 0 is the primal guess;
-            # the duals (which constraints are active, at what price) carry over. After a
-            # failure OSQP goes on from its own last iterate instead: the nominal did not change,
-            # so the next solve continues the unfinished one (real-time iteration).
-            self.solver.warm_start(x=np.zeros(self.nz), y=self._y)
+    def solve(self, start: QpStart) -> tuple[np.ndarray | None, SolveInfo, QpStart]:
+        """Solve from ``start``; returns (z or None, info, where OSQP ended). The status is checked by
+        the caller through ``info.solved``; the returned start holds OSQP's last iterate (finite) and rho.
+
+        Without warm starting OSQP starts from zero (``start.x`` and ``start.y`` are not used), but
+        its rho still carries over, as inside one OSQP workspace."""
+        if start.rho != self._rho:
+            self.solver.update_settings(rho=start.rho)
+            self._rho = start.rho
+        if self.warm:
+            self.solver.warm_start(x=start.x, y=start.y)
         res = self.solver.solve(raise_error=False)
         status = status_name(res)
         solved = usable_solution(res)  # the policy shared with the bounded allocator
-        self._failed_last = not solved
-        if solved:
-            self._x, self._y = res.x.copy(), res.y.copy()
-        return (res.x if solved else None), SolveInfo(status, int(res.info.iter), solved, float(res.info.solve_time))
+        self._rho = float(self.solver._solver.get_settings().rho)
+        x = res.x if res.x is not None and np.all(np.isfinite(res.x)) else np.zeros(self.nz)
+        y = res.y if res.y is not None and np.all(np.isfinite(res.y)) else np.zeros(self.m)
+        info = SolveInfo(status, int(res.info.status_val), int(res.info.iter), solved, float(res.info.solve_time))
+        return (res.x if solved else None), info, QpStart(x.copy(), y.copy(), self._rho)
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(δX [N,12], δU [N,6] in N and N·m) from z."""

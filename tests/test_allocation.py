@@ -45,28 +45,28 @@ def test_feasible_wrench_is_met_exactly_inside_the_limits():
     rng = np.random.default_rng(1)
     for _ in range(20):
         u = np.array([*rng.normal(0, 8, 2), ASM.m_t * ASM.gravity + rng.normal(0, 5), *rng.normal(0, 1, 3)])
-        Y = alloc.allocate_vectors(u)
-        np.testing.assert_allclose(ASM.N @ Y.ravel(), u, atol=2e-3)
-        inside(ASM, Y)
-    assert alloc.fallbacks == 0
+        res = alloc.solve(u)
+        np.testing.assert_allclose(ASM.N @ res.Y.ravel(), u, atol=2e-3)
+        inside(ASM, res.Y)
+        assert not res.fallback and res.status == "solved"
 
 
 def test_infeasible_wrench_stays_inside_the_limits_where_pinv_does_not():
     alloc = BoundedAllocator(ASM)
     for u in (np.array([95.0, 0, 61.2, 0, 0, 0]), np.array([0, 0, 125.0, 0, 0, 0]), np.array([0, 0, 61.2, 20, 0, 0])):
-        Y = alloc.allocate_vectors(u)
-        inside(ASM, Y)
+        res = alloc.solve(u)
+        inside(ASM, res.Y)
         Yp = (ASM.N_pinv @ u).reshape(3, 3)
         assert np.any(np.linalg.norm(Yp, axis=1) > 40.0) or np.any(np.degrees(tilt_from_normal(Yp)) > 55.0)
-    assert alloc.fallbacks == 0
+        assert not res.fallback
 
 
 def test_solver_failure_falls_back_to_pinv_and_is_counted():
     alloc = BoundedAllocator(ASM, max_iter=1)
-    u = np.array([20.0, -10, 61.2, 2, -1, 1.5])
-    Y = alloc.allocate_vectors(u)
-    assert alloc.fallbacks == 1
-    np.testing.assert_allclose(Y.ravel(), ASM.N_pinv @ u, atol=1e-12)
+    u = np.array([95.0, 0, 61.2, 0, 0, 0])  # N⁺ u leaves the limits, so the start (N⁺ u) is not the answer
+    res = alloc.solve(u)
+    assert res.fallback and res.status_value == 7  # osqp.SolverStatus.OSQP_MAX_ITER_REACHED
+    np.testing.assert_allclose(res.Y.ravel(), ASM.N_pinv @ u, atol=1e-12)
 
 
 def test_lost_sub_aircraft_carries_nothing_and_the_rest_reallocate():
@@ -104,7 +104,7 @@ def test_aggressive_manoeuvre_pinv_breaks_the_joints_bounded_does_not():
     assert bounded.summary["max_tilt_deg"] < 55.0
     e_p, e_R = tracking_errors(bounded.log)
     assert np.sqrt(np.mean(e_p**2)) < 0.4 and e_R.max() < 5.0  # measured 0.285 m, 3.74 deg
-    assert bounded.ava.allocator.fallbacks == 0
+    assert bounded.allocation_fallbacks == 0
 
 
 def test_control_margin_sees_what_rank_misses():
@@ -158,7 +158,7 @@ def test_losing_one_of_four_bounded_reallocation_recovers(tetra_failure_runs):
     assert e_p[late].max() < 0.1 and e_R[late].max() < 0.2
     assert r.summary["thrust_saturation_samples"] == 0  # the dead vehicle's zero command is not counted
     assert r.summary["max_tilt_deg"] < 60.0  # the PX4 loop overshoots the 53 deg allocation by a few deg
-    assert r.ava.allocator.fallbacks == 0
+    assert r.allocation_fallbacks == 0
 
 
 @pytest.mark.slow
@@ -528,24 +528,38 @@ def test_held_wrench_by_hand():
     np.testing.assert_allclose(u[3:], np.cross(ASM.l_P[1], 8.0 * up) + np.cross(ASM.l_P[2], 4.0 * up), atol=1e-12)
 
 
-def test_bounded_counts_solves_statuses_and_fallbacks():
-    ok = BoundedAllocator(ASM)
+def test_bounded_allocation_is_a_pure_function_of_its_inputs():
+    """Every solve starts from the pseudo-inverse allocation, zero duals and OSQP's initial rho: the same wrench
+    gives bit-identical thrust vectors whatever was solved before, and the status output says how it ended."""
     W = ASM.m_t * ASM.gravity
-    for k in range(3):
-        ok.allocate_vectors(np.array([0.5 * k, 0.0, W, 0.0, 0.0, 0.0]))
-    assert ok.solves == 3 and ok.statuses == {"solved": 3} and ok.fallbacks == 0
+    u = np.array([95.0, 0, 61.2, 0, 0, 0])  # infeasible for N⁺: OSQP iterates from its start
+    first = BoundedAllocator(ASM).solve(u)
+    alloc = BoundedAllocator(ASM)
+    rng = np.random.default_rng(3)
+    for _ in range(5):  # other (some infeasible) wrenches in between, so a warm start would differ
+        alloc.solve(np.array([*rng.normal(0, 30, 2), W + rng.normal(0, 30), *rng.normal(0, 5, 3)]))
+    again = alloc.solve(u)
+    np.testing.assert_array_equal(again.Y, first.Y)
+    assert again.status == first.status == "solved" and not again.fallback
+    # the status port: OSQP's status_val and the fallback flag
+    ctx = alloc.CreateDefaultContext()
+    alloc.GetInputPort("wrench_command").FixValue(ctx, u)
+    alloc.GetInputPort("payload_state").FixValue(ctx, np.r_[0, 0, 0, 1, 0, 0, 0, np.zeros(6)])
+    np.testing.assert_array_equal(alloc.GetOutputPort("allocation_status").Eval(ctx), [1.0, 0.0])
     bad = BoundedAllocator(ASM, max_iter=1)
-    for _ in range(2):
-        bad.allocate_vectors(np.array([20.0, -10, 61.2, 2, -1, 1.5]))
-    assert bad.solves == 2 and bad.fallbacks == 2
-    assert sum(bad.statuses.values()) == 2 and "solved" not in bad.statuses
+    ctx = bad.CreateDefaultContext()
+    bad.GetInputPort("wrench_command").FixValue(ctx, u)
+    bad.GetInputPort("payload_state").FixValue(ctx, np.r_[0, 0, 0, 1, 0, 0, 0, np.zeros(6)])
+    np.testing.assert_array_equal(bad.GetOutputPort("allocation_status").Eval(ctx), [7.0, 1.0])
 
 
 def test_bounded_hover_is_the_even_split_and_saturated_magnitudes_are_clipped_exactly():
-    """Cold start, hover: the ε‖Y‖² term picks the minimum-norm member of the null space, the even vertical split
-    m_t g / 3 = 20.4048 N (measured within 3.4e-6 N). Infeasible wrenches through the ports: 125 N up asks more
-    than 3 × 40 N (OSQP returns 40.00003 N, the command is clipped to exactly 40 N); a 20 N·m roll torque drives
-    one vehicle to T_min (0.9999975 N from OSQP, exactly 1 N commanded). A lateral 95 N stays inside the
+    """Hover: the ε‖Y‖² term picks the minimum-norm member of the null space, the even vertical split
+    m_t g / 3 = 20.4048 N (the start, N⁺ u, is that split already). Infeasible wrenches through the ports:
+    125 N up asks more than 3 × 40 N (OSQP returns 39.9999997 N per vehicle from its start at 41.67 N; a
+    value past 40 N would be clipped to exactly 40 N); a 20 N·m roll torque drives one vehicle to T_min
+    (OSQP returns 1.00002 N, within its tolerance above T_min; a value below would be clipped to exactly
+    1 N). A lateral 95 N stays inside the
     polytope inscribed in the 55 - 2 deg cone (measured 48.97 deg; with the margin added instead: 53.13 deg)."""
     W = ASM.m_t * ASM.gravity
     alloc = BoundedAllocator(ASM)
@@ -557,10 +571,10 @@ def test_bounded_hover_is_the_even_split_and_saturated_magnitudes_are_clipped_ex
     alloc.GetInputPort("payload_state").FixValue(ctx, np.r_[0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, np.zeros(6)])
     alloc.GetInputPort("wrench_command").FixValue(ctx, [0.0, 0.0, 125.0, 0.0, 0.0, 0.0])
     T = alloc.GetOutputPort("thrust_command").Eval(ctx)
-    assert T.max() == 40.0 and np.all(T > 39.9)
+    assert T.max() <= 40.0 and np.all(T > 40.0 - 1e-4)
     alloc.GetInputPort("wrench_command").FixValue(ctx, [0.0, 0.0, 61.2, 20.0, 0.0, 0.0])
     T = alloc.GetOutputPort("thrust_command").Eval(ctx)
-    assert T.min() == 1.0 and T.max() <= 40.0
+    assert 1.0 <= T.min() < 1.0 + 1e-4 and T.max() <= 40.0
 
 
 def test_pinv_cache_keeps_one_inverse_per_availability():

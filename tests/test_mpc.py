@@ -3,6 +3,8 @@ fallback, constraints) and its closed loop against the TLC (Section 4.5)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -17,7 +19,7 @@ from ava_drake.rotations import hat, rpy_to_rotmat
 from ava_drake.scenarios import load_scenario
 from ava_drake.systems.allocator import PseudoInverseAllocator
 from diagrams import ExitStatus
-from mpc import MpcConfig, MpcController, PayloadModel, load_mpc_config
+from mpc import MpcConfig, MpcController, MpcStepper, PayloadModel, load_mpc_config
 from mpc.config import MpcConfigError
 
 ASM = load_assembly("prototype")
@@ -194,16 +196,17 @@ def test_warm_start_takes_fewer_iterations_than_cold():
     weak, sc = _saturating_problem()
     x = sc.initial_payload_state()
     cfg = load_mpc_config({**_cfg(), "osqp_max_iter": 4000})  # let the cold solves finish
-    warm = MpcController(weak, sc.trajectory, cfg, warm_start=True)
-    cold = MpcController(weak, sc.trajectory, cfg, warm_start=False)
+    warm = MpcStepper(MpcController(weak, sc.trajectory, cfg, warm_start=True))
+    cold = MpcStepper(MpcController(weak, sc.trajectory, cfg, warm_start=False))
     for k in range(40):
-        warm.compute(k / 64, x)
-        cold.compute(k / 64, x)
+        warm.step(k / 64, x)
+        cold.step(k / 64, x)
     it_w, it_c = np.array(warm.iterations[10:]), np.array(cold.iterations[10:])
     assert set(cold.statuses[10:]) <= {"solved"} and set(warm.statuses[10:]) <= {"solved"}
     assert it_w.mean() < 0.5 * it_c.mean(), (it_w.mean(), it_c.mean())
     # both answer the same question: their first wrench agrees (their linearisation points differ a little)
-    np.testing.assert_allclose(warm._plan[0], cold._plan[0], atol=0.05 * np.abs(cold._plan[0]).max())
+    plan_w, plan_c = warm.memory.plan, cold.memory.plan
+    np.testing.assert_allclose(plan_w[0], plan_c[0], atol=0.05 * np.abs(plan_c[0]).max())
 
 
 def test_the_shift_moves_plan_and_duals_one_stage_per_elapsed_prediction_step(monkeypatch):
@@ -213,26 +216,27 @@ def test_the_shift_moves_plan_and_duals_one_stage_per_elapsed_prediction_step(mo
     A skipped update shifts by two; less than a stage (the default period 1/64) by none."""
     weak, sc = _saturating_problem()
     ctrl = MpcController(weak, sc.trajectory, _config(period="1/32", osqp_max_iter=4000))
+    drv = MpcStepper(ctrl)
     N, Nc, dt = ctrl.N, ctrl.qp.Nc, ctrl.cfg.dt
     nd = 12 * N
     x = sc.initial_payload_state()
     for k in range(3):
-        ctrl.compute(k * dt, x)
+        drv.step(k * dt, x)
     seen = _spy(monkeypatch, ctrl)
-    plan, y, t_plan = ctrl._plan.copy(), ctrl.qp._y.copy(), 2 * dt
+    plan, y, t_plan = drv.memory.plan, drv.memory.start.y, 2 * dt
     # the plan varies along the horizon (so a shift shows) and thrust limits are active (their duals move too)
     assert np.abs(np.diff(plan, axis=0)).max() > 10.0  # N between stages; measured 20.6 N
     assert np.count_nonzero(np.abs(y[nd:]) > 1e-6) >= 13  # measured 27 active thrust rows
     for elapsed in (1, 2, 1):
         t = t_plan + elapsed * dt
-        ctrl.compute(t, x)
-        assert ctrl.statuses[-1] == "solved"
+        drv.step(t, x)
+        assert drv.statuses[-1] == "solved"
         np.testing.assert_array_equal(seen["U"], _shifted(plan, elapsed))
         np.testing.assert_array_equal(seen["x"], np.zeros(ctrl.qp.nz))
         np.testing.assert_array_equal(seen["y"][:nd], _shifted(y[:nd].reshape(N, 12), elapsed).ravel())
         np.testing.assert_array_equal(seen["y"][nd:], _shifted(y[nd:].reshape(Nc, -1), elapsed).ravel())
-        plan, y, t_plan = ctrl._plan.copy(), ctrl.qp._y.copy(), t
-    ctrl.compute(t_plan + 0.5 * dt, x)  # half a stage later: the plan still starts now
+        plan, y, t_plan = drv.memory.plan, drv.memory.start.y, t
+    drv.step(t_plan + 0.5 * dt, x)  # half a stage later: the plan still starts now
     np.testing.assert_array_equal(seen["U"], plan)
     np.testing.assert_array_equal(seen["y"], y)
 
@@ -246,13 +250,14 @@ def test_the_shift_saves_iterations_when_the_state_follows_the_plan():
 
     def iterations(shift: bool) -> np.ndarray:
         ctrl = MpcController(ASM, sc.trajectory, cfg)
+        drv = MpcStepper(ctrl)
         x = sc.initial_payload_state()
         for k in range(40):
-            if not shift and ctrl._plan is not None:
-                ctrl._plan_t = k * cfg.dt  # the plan taken as made now: s = 0
-            x = _model_step(ctrl.model, x, ctrl.compute(k * cfg.dt, x))
-        assert set(ctrl.statuses) == {"solved"}
-        return np.array(ctrl.iterations[1:])
+            if not shift and drv.memory.plan is not None:
+                drv.memory = replace(drv.memory, plan_t=k * cfg.dt)  # the plan taken as made now: s = 0
+            x = _model_step(ctrl.model, x, drv.step(k * cfg.dt, x))
+        assert set(drv.statuses) == {"solved"}
+        return np.array(drv.iterations[1:])
 
     it_shift, it_none = iterations(True), iterations(False)
     assert it_shift.mean() < 0.5 * it_none.mean(), (it_shift.mean(), it_none.mean())  # measured 30.3 vs 120.5
@@ -265,23 +270,27 @@ def test_solver_failure_applies_the_shifted_plan_exactly_and_is_counted():
     last stage held once it runs out), derived here from the trajectory by hand."""
     sc = load_scenario("independent-6d")
     ctrl = MpcController(ASM, sc.trajectory, _config(period="1/32", osqp_max_iter=1))
+    drv = MpcStepper(ctrl)
     N, dt, t0 = ctrl.N, ctrl.cfg.dt, 2.0
     x = sc.initial_payload_state()
     applied, expected = [], []
     for j in range(N + 2):
-        applied.append(ctrl.compute(t0 + j * dt, x))
+        applied.append(drv.step(t0 + j * dt, x))
         expected.append(_feedforward_by_hand(ASM, sc.trajectory, t0 + (min(j, N - 1) + 0.5) * dt))
-        assert ctrl.statuses[-1] != "solved"
-        assert ctrl.fallbacks == j + 1
+        assert drv.statuses[-1] != "solved"
+        assert drv.fallbacks == j + 1
+        # the next solve goes on from OSQP's unfinished iterate, kept in the Context
+        assert drv.memory.continue_iterate and np.abs(drv.memory.start.x).max() > 0
     applied, expected = np.array(applied), np.array(expected)
     # every stage differs from the next (F_x by >= 0.19 N, measured): a missing shift shows
     assert np.abs(np.diff(expected[:N], axis=0)).min(axis=0).max() > 0.1
     np.testing.assert_allclose(applied, expected, rtol=1e-12, atol=1e-10)
     # once OSQP may finish, the step is solved, not counted, and moves off the held plan
     ctrl.qp.solver.update_settings(max_iter=4000)
-    u = ctrl.compute(t0 + (N + 2) * dt, x)
-    assert ctrl.statuses[-1] == "solved"
-    assert ctrl.fallbacks == N + 2 == ctrl.stats()["fallbacks"]
+    u = drv.step(t0 + (N + 2) * dt, x)
+    assert drv.statuses[-1] == "solved"
+    assert drv.fallbacks == N + 2
+    assert not drv.memory.continue_iterate
     assert np.abs(u - expected[-1]).max() > 6.0  # N; measured 12.4 N (the state is 0.5 m off the reference)
 
 
@@ -295,12 +304,12 @@ def _thrust_vectors(asm, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noq
 def test_thrust_and_cone_limits_hold_on_the_allocators_thrust_vectors():
     """Far from the target with a weak assembly: the MPC's wrench stays inside what N⁺ can deliver."""
     weak, sc = _saturating_problem()
-    ctrl = MpcController(weak, sc.trajectory)
+    drv = MpcStepper(MpcController(weak, sc.trajectory))
     x = sc.initial_payload_state()
     T_hover = weak.m_t * weak.gravity / weak.n
     saturated = 0
     for k in range(60):
-        u = ctrl.compute(k / 64, x)  # whether solved or a fallback, u is what the allocator receives
+        u = drv.step(k / 64, x)  # whether solved or a fallback, u is what the allocator receives
         T, tilt = _thrust_vectors(weak, u[None])
         tol = 1e-3  # OSQP's eps = 1e-4 on the constraint residual, in N
         assert np.all(T <= 24.0 + tol), (k, T)  # inside the inscribed polytope, hence inside the ball
@@ -311,9 +320,9 @@ def test_thrust_and_cone_limits_hold_on_the_allocators_thrust_vectors():
     assert T_hover < 24.0
     # the first, far-from-nominal QPs may need more than osqp_max_iter: they fall back, are counted,
     # and the continued iterations converge within a few steps
-    assert set(ctrl.statuses[-20:]) == {"solved"}
+    assert set(drv.statuses[-20:]) == {"solved"}
     # a fallback is every step whose solution is not used (ava_drake.osqp_status): any status but "solved"
-    assert ctrl.fallbacks == sum(s != "solved" for s in ctrl.statuses)
+    assert drv.fallbacks == sum(s != "solved" for s in drv.statuses)
 
 
 @pytest.mark.parametrize(
@@ -332,11 +341,12 @@ def test_thrust_limits_bind_when_the_reference_asks_past_them(case, thrust_max, 
     asm = load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_max": thrust_max}})
     sc = load_scenario({"base": "hover", "reference": {"position": {"center": target}}})
     ctrl = MpcController(asm, sc.trajectory, _config(osqp_max_iter=4000))
+    drv = MpcStepper(ctrl)
     x = sc.initial_payload_state()
     for k in range(10):
-        ctrl.compute(k / 64, x)
-    assert set(ctrl.statuses[-3:]) == {"solved"}
-    T, tilt = _thrust_vectors(asm, ctrl._plan[: ctrl.qp.Nc])
+        drv.step(k / 64, x)
+    assert set(drv.statuses[-3:]) == {"solved"}
+    T, tilt = _thrust_vectors(asm, drv.memory.plan[: ctrl.qp.Nc])
     tol = 2e-3  # N: OSQP's eps = 1e-4 (absolute and relative) on rows of size ~ T_max
     T_min, T_max = asm.thrust_min[0], asm.thrust_max[0]
     assert T.min() >= T_min - tol and T.max() <= T_max + tol, (T.min(), T.max())
@@ -357,10 +367,11 @@ def test_cone_limit_binds_on_a_strong_assembly_pushed_sideways():
     asm = load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_max": 100.0}})
     sc = load_scenario({"base": "hover", "reference": {"position": {"center": [0.0, 20.0, 3.0]}}})
     ctrl = MpcController(asm, sc.trajectory, _config(osqp_max_iter=4000))
+    drv = MpcStepper(ctrl)
     x = sc.initial_payload_state()
     for k in range(10):
-        ctrl.compute(k / 64, x)
-    T, tilt = _thrust_vectors(asm, ctrl._plan[: ctrl.qp.Nc])
+        drv.step(k / 64, x)
+    T, tilt = _thrust_vectors(asm, drv.memory.plan[: ctrl.qp.Nc])
     assert tilt.max() <= 55.0 + 1e-3
     assert tilt.max() > np.degrees(np.arctan(np.tan(np.radians(55.0)) * np.cos(np.radians(30.0))))  # measured 54.05
     assert T.max() < 100.0 and T.min() > 1.0  # the cone binds, not the thrust: measured 50-93 N
@@ -421,7 +432,7 @@ def test_terminal_cost_is_the_riccati_solution_of_the_hover_model(monkeypatch):
     assert np.abs(P - Q).max() > 10 * np.abs(Q).max()  # a terminal weight, not one more stage
     seen = _spy(monkeypatch, ctrl)
     ref = sc.trajectory.eval_many(np.array([0.0]))[0]
-    ctrl.compute(0.0, np.concatenate([ref[0:3], ref[9:13], ref[3:6], ref[13:16]]))
+    MpcStepper(ctrl).step(0.0, np.concatenate([ref[0:3], ref[9:13], ref[3:6], ref[13:16]]))
     np.testing.assert_allclose(seen["H_x"][-1], P, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(seen["H_x"][:-1], np.broadcast_to(Q, (N - 1, 12, 12)), rtol=1e-12, atol=1e-15)
 
@@ -449,10 +460,10 @@ def test_a_lost_sub_aircraft_gets_no_thrust_and_the_others_carry_the_mpc_wrench(
     """tetra4 (tolerates any one loss): the MPC's wrench, reallocated without each sub-aircraft in turn."""
     t4 = load_assembly(str(ASSEMBLIES / "tetra4.yaml"))
     sc = load_scenario("hover")
-    ctrl = MpcController(t4, sc.trajectory)
+    drv = MpcStepper(MpcController(t4, sc.trajectory))
     x = sc.initial_payload_state()
     for k in range(10):
-        u = ctrl.compute(k / 64, x)
+        u = drv.step(k / 64, x)
     for lost in range(t4.n):
         T, Y, Y_hand = _lost_one(t4, u, lost)
         assert T[lost] == 0.0 and np.all(Y[3 * lost : 3 * lost + 3] == 0.0)
@@ -468,10 +479,10 @@ def test_a_lost_sub_aircraft_gets_no_thrust_and_the_others_carry_the_mpc_wrench(
 def test_after_a_loss_the_mpc_wrench_stays_within_what_the_others_can_push():
     t4 = load_assembly(str(ASSEMBLIES / "tetra4.yaml"))
     sc = load_scenario({"base": "hover", "reference": {"position": {"center": [3.0, -2.0, 3.0]}}})
-    ctrl = MpcController(t4, sc.trajectory, _config(osqp_max_iter=4000))
+    drv = MpcStepper(MpcController(t4, sc.trajectory, _config(osqp_max_iter=4000)))
     x = sc.initial_payload_state()
     for k in range(10):
-        u = ctrl.compute(k / 64, x)
+        u = drv.step(k / 64, x)
     T, Y, _ = _lost_one(t4, u, 3)
     tilt = np.degrees(np.arccos(np.clip(Y.reshape(-1, 3)[:, 2] / np.maximum(T, 1e-12), -1, 1)))
     assert np.all(T <= t4.thrust_max + 1e-3)
@@ -492,7 +503,7 @@ def test_mpc_is_competent_on_the_nominal_model(scenario, duration):
     ep_m, eR_m = tracking_errors(mpc.log)
     assert rms(ep_m) <= 1.25 * rms(ep_t), (rms(ep_m), rms(ep_t))
     assert rms(eR_m) <= 1.25 * rms(eR_t), (rms(eR_m), rms(eR_t))
-    assert mpc.ava.controller.fallbacks == 0
+    assert mpc.controller_statistics.fallbacks == 0
     assert mpc.summary["cone_violation_samples"] == 0
     assert mpc.summary["thrust_saturation_samples"] == 0
     # the 0 is real: every logged thrust command is inside [T_min, T_max] (counted here from the log)

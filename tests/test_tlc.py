@@ -20,9 +20,12 @@ import numpy as np
 import pytest
 from pydrake.math import RollPitchYaw, RotationMatrix
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
 from scipy.spatial.transform import Rotation
 
 from ava_drake.params import load_assembly
+from ava_drake.systems.statistics import statistics_from_samples
 from ava_drake.systems.tlc import TlcController
 
 ASM = load_assembly("prototype")
@@ -114,10 +117,11 @@ def drive(x: np.ndarray, ref: np.ndarray, steps: int) -> tuple[np.ndarray, np.nd
     sim.Initialize()
     if steps:
         sim.AdvanceTo(steps * DT)
-    assert len(ctl.step_times) == steps  # the number of periodic updates is the one assumed
+    # the number of periodic updates is the one assumed (the statistics count them, in the Context)
+    assert ctl.GetOutputPort("controller_statistics").Eval(ctx)[0] == steps
     wrench = ctl.GetOutputPort("wrench_command").Eval(ctx)
     w0d = ctl.GetOutputPort("angular_velocity_command").Eval(ctx)
-    return wrench, w0d, ctx.get_discrete_state_vector().CopyToVector()
+    return wrench, w0d, ctx.get_discrete_state(0).CopyToVector()
 
 
 # a general 6-D case: tilted, turning platform, moving reference, nothing saturated
@@ -298,13 +302,22 @@ def test_wrench_is_held_and_rate_command_is_direct() -> None:
 
 
 def test_step_times_are_durations_of_each_update() -> None:
-    """One wall-time duration (s) per periodic update: positive and far below a clock reading (measured
-    0.05-0.08 ms each; the 50 ms ceiling leaves room for a loaded machine)."""
+    """One wall-time duration (s) per periodic update, kept in the Context and logged by Drake's log sink:
+    positive and far below a clock reading (measured 0.05-0.08 ms each; the 50 ms ceiling leaves room for
+    a loaded machine). Drake publishes at t_k before the update due at t_k, so the sample at t_k holds the
+    update of t_k − dt: 10 updates, 10 samples at dt ... 10 dt, plus the one at 0 (no update yet)."""
     x, ref = pack(P0, R0_GEN, V0, W0_GEN, PD, VD, AD, RD_GEN, WD_GEN, ALPHAD_GEN)
-    ctl = TlcController(ASM)
-    sim = Simulator(ctl)
-    ctl.GetInputPort("payload_state").FixValue(sim.get_mutable_context(), x)
-    ctl.GetInputPort("reference").FixValue(sim.get_mutable_context(), ref)
+    b = DiagramBuilder()
+    ctl = b.AddSystem(TlcController(ASM))
+    sink = LogVectorOutput(ctl.GetOutputPort("controller_statistics"), b, DT)
+    b.ExportInput(ctl.GetInputPort("payload_state"), "x")
+    b.ExportInput(ctl.GetInputPort("reference"), "ref")
+    diagram = b.Build()
+    sim = Simulator(diagram)
+    diagram.get_input_port(0).FixValue(sim.get_mutable_context(), x)
+    diagram.get_input_port(1).FixValue(sim.get_mutable_context(), ref)
     sim.AdvanceTo(10 * DT)
-    assert len(ctl.step_times) == 10
-    assert all(0.0 < s < 0.05 for s in ctl.step_times)
+    stats = statistics_from_samples(sink.FindLog(sim.get_context()).data().T)
+    assert stats.steps == 10 and len(stats.step_times) == 10
+    assert all(0.0 < s < 0.05 for s in stats.step_times)
+    assert stats.fallbacks == 0 and set(stats.statuses) == {"none"}

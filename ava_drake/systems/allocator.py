@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import osqp
@@ -10,7 +11,7 @@ import scipy.sparse as sp
 from pydrake.systems.framework import LeafSystem
 
 from ..limits import thrust_polytope
-from ..osqp_status import status_name, usable_solution
+from ..osqp_status import status_name, status_of, usable_solution
 from ..params import Assembly
 from ..rotations import cross3, quat_to_rotmat, rotmat_to_quat, rpy_to_rotmat
 from ..state import PAYLOAD_STATE_SIZE, Q
@@ -180,6 +181,16 @@ class PseudoInverseAllocator(LeafSystem):
         output.SetFromVector(self._setpoints(context)[2].reshape(-1))
 
 
+@dataclass(frozen=True)
+class AllocationResult:
+    """One bounded allocation: the thrust vectors and how OSQP ended."""
+
+    Y: np.ndarray  # [n, 3] N, F1
+    status_value: int  # OSQP's status_val (osqp.SolverStatus; 1 = solved)
+    status: str  # OSQP's own name of it
+    fallback: bool  # the pseudo-inverse was used (the QP's solution was not usable)
+
+
 class BoundedAllocator(LeafSystem):
     """Allocation within each sub-aircraft's thrust limits and joint cone, using N's null space.
 
@@ -213,8 +224,11 @@ class BoundedAllocator(LeafSystem):
     it and runs away, ρ = 30, 100 and 300 recover with a largest attitude error of 20.5°, 19.2° and
     17.4°). A solution is used under the policy shared with the MPC
     (:func:`ava_drake.osqp_status.usable_solution`: ``solved`` only, not ``solved inaccurate``); otherwise
-    the pseudo-inverse allocation is used instead and counted
-    (:attr:`fallbacks`). :attr:`statuses` counts OSQP's statuses by OSQP's own names.
+    the pseudo-inverse allocation is used instead, and the output ``allocation_status`` says so.
+
+    The outputs are a pure function of the inputs: every solve starts from the pseudo-inverse
+    allocation with zero duals and OSQP's initial rho, not from the previous solve, so the same
+    inputs give the same thrusts whatever ran before (in this Context or another).
 
     Lost sub-aircraft (``sub_available`` = 0) are removed: their Y_i is fixed at 0 and the rest
     reallocate. With the wrench out of reach of the remaining sub-aircraft (rank N < 6) the
@@ -227,7 +241,8 @@ class BoundedAllocator(LeafSystem):
       - ``held_thrust`` (n): N, what a link-lost node holds (as :class:`PseudoInverseAllocator`), optional.
 
     Output ports: ``thrust_command`` (n, N), ``attitude_command`` (4n), ``thrust_vectors`` (3n, N, F1),
-    as :class:`PseudoInverseAllocator`.
+    as :class:`PseudoInverseAllocator`; ``allocation_status`` (2): OSQP's ``status_val`` (1 = solved)
+    and 1 when the pseudo-inverse was used instead (0 otherwise).
     """
 
     def __init__(
@@ -275,10 +290,9 @@ class BoundedAllocator(LeafSystem):
             sp.csc_matrix(np.triu(P)), np.zeros(3 * n), sp.csc_matrix(A), self._lo.copy(), self._hi.copy(),
             verbose=False, warm_starting=True, polishing=False, max_iter=max_iter, eps_abs=1e-5, eps_rel=1e-5,
         )  # fmt: skip
+        # the rho OSQP starts every solve with (it adapts rho within a solve; osqp has no public getter)
+        self._rho0 = float(self._solver._solver.get_settings().rho)
         self._pinv_cache: dict[bytes, np.ndarray] = {}
-        self.solves = 0
-        self.fallbacks = 0
-        self.statuses: dict[str, int] = {}
         self._memo_key: tuple | None = None
         self._memo: tuple | None = None
         self._u_port = self.DeclareVectorInputPort("wrench_command", 6)
@@ -292,12 +306,15 @@ class BoundedAllocator(LeafSystem):
         self.DeclareVectorOutputPort(
             "thrust_vectors", 3 * n, lambda c, o: o.SetFromVector(self._setpoints(c)[2].reshape(-1))
         )
+        self.DeclareVectorOutputPort("allocation_status", 2, lambda c, o: o.SetFromVector(self._setpoints(c)[3]))
 
     def _pinv(self, avail: np.ndarray) -> np.ndarray:
         return active_pinv(self._N, avail, self._pinv_cache)
 
-    def allocate_vectors(self, u: np.ndarray, avail: np.ndarray | None = None) -> np.ndarray:
-        """Thrust vectors Y [n, 3] (F1, N) for wrench ``u``; counts a fallback when the QP fails."""
+    def solve(self, u: np.ndarray, avail: np.ndarray | None = None) -> AllocationResult:
+        """Thrust vectors Y [n, 3] (F1, N) for wrench ``u``, with the QP's status; a pure function of its
+        arguments: every solve starts from the pseudo-inverse allocation (primal), zero duals and OSQP's
+        initial rho, whatever was solved before."""
         n = self._n
         avail = np.ones(n) if avail is None else np.asarray(avail, dtype=float)
         lo, hi = self._lo.copy(), self._hi.copy()
@@ -306,17 +323,21 @@ class BoundedAllocator(LeafSystem):
                 k = self._n_limit_rows + 3 * i
                 lo[k : k + 3] = hi[k : k + 3] = 0.0
                 lo[self._tmin_rows[i]] = -np.inf
+        Y_pinv = self._pinv(avail) @ u
         self._solver.update(q=-(self._N.T @ self._W @ u), l=lo, u=hi)
+        if float(self._solver._solver.get_settings().rho) != self._rho0:
+            self._solver.update_settings(rho=self._rho0)
+        self._solver.warm_start(x=Y_pinv, y=np.zeros(len(lo)))
         res = self._solver.solve(raise_error=False)
-        self.solves += 1
-        name = status_name(res)
-        self.statuses[name] = self.statuses.get(name, 0) + 1
-        # one policy with the MPC (ava_drake.osqp_status): "solved", or "solved inaccurate" within the
-        # limits to 1e-3 N (better than the pseudo-inverse, which ignores them)
+        status = status_of(res)
+        # one policy with the MPC (ava_drake.osqp_status): "solved" only; otherwise the pseudo-inverse
         if usable_solution(res):
-            return res.x.reshape(n, 3)
-        self.fallbacks += 1
-        return (self._pinv(avail) @ u).reshape(n, 3)
+            return AllocationResult(res.x.reshape(n, 3), int(status), status_name(res), False)
+        return AllocationResult(Y_pinv.reshape(n, 3), int(status), status_name(res), True)
+
+    def allocate_vectors(self, u: np.ndarray, avail: np.ndarray | None = None) -> np.ndarray:
+        """Thrust vectors Y [n, 3] (F1, N) for wrench ``u`` (:meth:`solve` without its status)."""
+        return self.solve(u, avail).Y
 
     def _setpoints(self, context):
         u = self._u_port.Eval(context)
@@ -330,12 +351,14 @@ class BoundedAllocator(LeafSystem):
             if holding:
                 u_held, Y_held = held_wrench(self._N, held, R_WP)
                 u = u - u_held
-            Y_P = self.allocate_vectors(u, avail)
+            result = self.solve(u, avail)
+            Y_P = result.Y
             T, R_WB_d = thrust_vectors_to_setpoints(Y_P, R_WP, self._headings)
             # OSQP meets the polytope to its tolerance (1e-5): keep the magnitudes exactly inside the limits
             T = np.where(avail > 0.5, np.clip(T, self._thrust_min, self._thrust_max), 0.0)
             q_WB_d = np.array([rotmat_to_quat(R) for R in R_WB_d])
             if holding:
                 apply_held(T, q_WB_d, Y_P, held, Y_held, R_WP, self._headings)
-            self._memo_key, self._memo = key, (T, q_WB_d, Y_P)
+            status = np.array([result.status_value, float(result.fallback)])
+            self._memo_key, self._memo = key, (T, q_WB_d, Y_P, status)
         return self._memo

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 
 @dataclass(frozen=True)
@@ -55,6 +55,9 @@ class DisturbanceSource(LeafSystem):
     share the rest, so the triangle inequality bounds every value. Smooth in time, so
     error-controlled and fixed-step integrators both treat it well.
 
+    The seed is a numeric parameter of the Context (:meth:`set_seed`), the spec's by default: one
+    built diagram flies any seed, and a seed's draws are a pure function of it.
+
     Input ports: none.
 
     Output ports:
@@ -66,40 +69,69 @@ class DisturbanceSource(LeafSystem):
     def __init__(self, spec: DisturbanceSpec, n: int):
         super().__init__()
         self.spec = spec
-        rng = np.random.default_rng(spec.seed)
-        self._f = _BoundedSignal(rng, spec.force_bound, spec)
-        self._tau = _BoundedSignal(rng, spec.torque_bound, spec)
-        self._subs = [_BoundedSignal(rng, spec.sub_bound, spec) for _ in range(n)]
-        # all 2 + n signals at once (the outputs are evaluated at every integration stage):
-        # value_j(t) = bias_j + Σ_k sin(ω_k t + φ_jk) dirs_jk
-        sig = [self._f, self._tau, *self._subs]
-        self._bias = np.array([s.bias for s in sig])  # [2 + n, 3]
-        self._phase = np.array([s.phase for s in sig])  # [2 + n, K]
-        self._dirs = np.array([s.dirs for s in sig])  # [2 + n, K, 3]
+        self._n = n
+        self._draws: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # seed -> (bias, phase, dirs)
+        self._f, self._tau, *self._subs = self._signals(spec.seed)
         self._omega = self._f.omega
-        self._memo: tuple[float, np.ndarray] | None = None
-        self.DeclareVectorOutputPort(
-            "disturbance_wrench", 6, self._calc_wrench, prerequisites_of_calc={self.time_ticket()}
-        )
-        self.DeclareVectorOutputPort(
-            "sub_disturbance", 3 * n, self._calc_subs, prerequisites_of_calc={self.time_ticket()}
-        )
+        self._memo: tuple[int, float, np.ndarray] | None = None
+        # the seed is a numeric parameter of the Context: one built diagram flies any seed
+        self._seed_index = self.DeclareNumericParameter(BasicVector([float(spec.seed)]))
+        deps = {self.time_ticket(), self.all_parameters_ticket()}
+        self.DeclareVectorOutputPort("disturbance_wrench", 6, self._calc_wrench, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("sub_disturbance", 3 * n, self._calc_subs, prerequisites_of_calc=deps)
 
-    def _all(self, t: float) -> np.ndarray:
+    def _signals(self, seed: int) -> list[_BoundedSignal]:
+        """The 2 + n signals of ``seed``: force, torque, then each sub-aircraft's (drawn in that order)."""
+        rng = np.random.default_rng(seed)
+        spec = self.spec
+        return [
+            _BoundedSignal(rng, spec.force_bound, spec),
+            _BoundedSignal(rng, spec.torque_bound, spec),
+            *[_BoundedSignal(rng, spec.sub_bound, spec) for _ in range(self._n)],
+        ]
+
+    def _draw(self, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(bias [2 + n, 3], phase [2 + n, K], dirs [2 + n, K, 3]) of ``seed``, drawn once per seed."""
+        if seed not in self._draws:
+            sig = self._signals(seed)
+            self._draws[seed] = (
+                np.array([g.bias for g in sig]),
+                np.array([g.phase for g in sig]),
+                np.array([g.dirs for g in sig]),
+            )
+        return self._draws[seed]
+
+    def set_seed(self, context: Context, seed: int) -> None:
+        """Fly the disturbance of ``seed`` in ``context`` (this system's own, or a diagram's root Context)."""
+        if int(seed) != seed or seed < 0:
+            raise ValueError(f"disturbance seed {seed!r}: a seed must be a whole number >= 0")
+        ctx = self.GetMyMutableContextFromRoot(context)
+        ctx.get_mutable_numeric_parameter(self._seed_index).SetAtIndex(0, float(seed))
+
+    def seed(self, context: Context) -> int:
+        """The seed flown in this system's own ``context``."""
+        return int(context.get_numeric_parameter(self._seed_index).GetAtIndex(0))
+
+    def _all(self, t: float, seed: int | None = None) -> np.ndarray:
         """[2 + n, 3]: force, torque, then each sub-aircraft's d_i at time t (memo of the last t)."""
-        if self._memo is None or self._memo[0] != t:
-            S = np.sin(self._omega[None, :] * t + self._phase)  # [2 + n, K]
-            self._memo = (t, self._bias + np.einsum("jk,jkd->jd", S, self._dirs))
-        return self._memo[1]
+        seed = self.spec.seed if seed is None else seed
+        if self._memo is None or self._memo[0] != seed or self._memo[1] != t:
+            bias, phase, dirs = self._draw(seed)
+            # value_j(t) = bias_j + Σ_k sin(ω_k t + φ_jk) dirs_jk, all 2 + n signals at once
+            S = np.sin(self._omega[None, :] * t + phase)  # [2 + n, K]
+            self._memo = (seed, t, bias + np.einsum("jk,jkd->jd", S, dirs))
+        return self._memo[2]
 
-    def wrench(self, t: float) -> np.ndarray:
-        return self._all(t)[0:2].reshape(6)
+    def wrench(self, t: float, seed: int | None = None) -> np.ndarray:
+        """d_0 at time t (s) for ``seed`` (the spec's by default): (f_W in N, tau_P in N·m)."""
+        return self._all(t, seed)[0:2].reshape(6)
 
-    def sub(self, t: float) -> np.ndarray:
-        return self._all(t)[2:].reshape(-1)
+    def sub(self, t: float, seed: int | None = None) -> np.ndarray:
+        """Every d_i at time t (s) for ``seed`` (the spec's by default), rad/s² (3n)."""
+        return self._all(t, seed)[2:].reshape(-1)
 
     def _calc_wrench(self, context, output):
-        output.SetFromVector(self.wrench(context.get_time()))
+        output.SetFromVector(self.wrench(context.get_time(), self.seed(context)))
 
     def _calc_subs(self, context, output):
-        output.SetFromVector(self.sub(context.get_time()))
+        output.SetFromVector(self.sub(context.get_time(), self.seed(context)))

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from ..rotations import quat_multiply, quat_normalize
 from ..state import PAYLOAD_STATE_SIZE, P, Q, V, W
@@ -40,7 +40,8 @@ class PayloadStateSensor(LeafSystem):
         - payload_state_measured
 
     The noise of sample k = floor(t / period) is a pure function of (seed, k), so runs
-    are reproducible and the system needs no state. Attitude noise is a small rotation
+    are reproducible and the system needs no state. The seed is a numeric parameter of the
+    Context (:meth:`set_seed`), the spec's by default. Attitude noise is a small rotation
     applied in the payload frame: q_meas = q ⊗ exp(δθ/2).
 
     Input ports:
@@ -61,23 +62,38 @@ class PayloadStateSensor(LeafSystem):
                 np.full(3, spec.angular_velocity),
             ]
         )
-        self._memo: tuple[int, np.ndarray] | None = None  # the last sample: held for a period, asked for many times
+        # the last sample (seed, k, noise): held for a period, asked for many times
+        self._memo: tuple[int, int, np.ndarray] | None = None
+        # the seed is a numeric parameter of the Context: one built diagram flies any seed
+        self._seed_index = self.DeclareNumericParameter(BasicVector([float(spec.seed)]))
         self._in = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
         self.DeclareVectorOutputPort("payload_state_measured", PAYLOAD_STATE_SIZE, self._calc)
 
-    def noise(self, k: int) -> np.ndarray:
-        """The 12 noise values of sample k (position, velocity, attitude, rate)."""
-        return np.random.default_rng([self.spec.seed, k]).normal(size=12) * self._sigma
+    def noise(self, k: int, seed: int | None = None) -> np.ndarray:
+        """The 12 noise values of sample k (position, velocity, attitude, rate) for ``seed`` (the spec's by default)."""
+        seed = self.spec.seed if seed is None else seed
+        return np.random.default_rng([seed, k]).normal(size=12) * self._sigma
 
-    def _held_noise(self, k: int) -> np.ndarray:
-        if self._memo is None or self._memo[0] != k:
-            self._memo = (k, self.noise(k))
-        return self._memo[1]
+    def set_seed(self, context: Context, seed: int) -> None:
+        """Use the noise of ``seed`` in ``context`` (this system's own, or a diagram's root Context)."""
+        if int(seed) != seed or seed < 0:
+            raise ValueError(f"noise seed {seed!r}: a seed must be a whole number >= 0")
+        ctx = self.GetMyMutableContextFromRoot(context)
+        ctx.get_mutable_numeric_parameter(self._seed_index).SetAtIndex(0, float(seed))
+
+    def seed(self, context: Context) -> int:
+        """The seed used in this system's own ``context``."""
+        return int(context.get_numeric_parameter(self._seed_index).GetAtIndex(0))
+
+    def _held_noise(self, k: int, seed: int) -> np.ndarray:
+        if self._memo is None or self._memo[0] != seed or self._memo[1] != k:
+            self._memo = (seed, k, self.noise(k, seed))
+        return self._memo[2]
 
     def _calc(self, context, output):
         x = self._in.Eval(context)
         k = int(math.floor(context.get_time() / self.spec.period + 1e-9))
-        e = self._held_noise(k)
+        e = self._held_noise(k, self.seed(context))
         x[P] += e[0:3]
         x[V] += e[3:6]
         dth = e[6:9]

@@ -10,6 +10,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from ..params import Assembly
 from ..rotations import cross3, quat_to_rotmat, vee
 from ..state import PAYLOAD_STATE_SIZE, REF_A, REF_ALPHA, REF_P, REF_Q, REF_V, REF_W, REFERENCE_SIZE, P, Q, V, W
+from .statistics import declare_statistics, next_statistics
 
 _WRENCH, _INT_R, _INT_P = slice(0, 6), slice(6, 9), slice(9, 12)
 _STATE_SIZE = 12
@@ -27,6 +28,7 @@ class TlcController(LeafSystem):
         output_ports:
         - wrench_command
         - angular_velocity_command
+        - controller_statistics
 
     At each period (``tlc.period`` of the assembly), from the measured payload state and
     the reference:
@@ -50,6 +52,10 @@ class TlcController(LeafSystem):
     Output ports:
       - ``wrench_command`` (6): u_0d = (F_0d in N, tau_0d in N·m), both in F1, held between updates.
       - ``angular_velocity_command`` (3): w_0d, rad/s, F1 (computed from the held state and inputs).
+      - ``controller_statistics`` (9): periodic updates so far and the wall time (s) of the latest
+        (``ava_drake.systems.statistics``; no QP, so its QP fields are 0).
+
+    State (discrete, in the Context): the held wrench, ∫e_R (rad·s), ∫e_p (m·s); the statistics.
     """
 
     def __init__(self, assembly: Assembly):
@@ -57,6 +63,7 @@ class TlcController(LeafSystem):
         g = assembly.tlc
         self.assembly = assembly
         self._dt = g.period
+        self.period = g.period  # s, of the periodic update
         self._m_t = assembly.m_t
         self._M_t = assembly.M_t.copy()
         self._grav = assembly.gravity
@@ -69,15 +76,17 @@ class TlcController(LeafSystem):
         self._int_R_lim = g.attitude_integral_limit
         self._int_p_lim = g.position_integral_limit
         self._w_lim = g.angular_rate_limit
-        self.step_times: list[float] = []  # s, wall time of each periodic update (one simulation per instance)
         self._xd = self.DeclareDiscreteState(BasicVector(np.zeros(_STATE_SIZE)))
+        self._stats = declare_statistics(self)  # steps and wall time per update, in the Context
         self._state_port = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
         self._ref_port = self.DeclareVectorInputPort("reference", REFERENCE_SIZE)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         # At initialization, hold the first command (integrals untouched) so that nothing
         # downstream ever sees an all-zero wrench before the first periodic update.
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
-        self.DeclareVectorOutputPort("wrench_command", 6, self._calc_wrench, prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "wrench_command", 6, self._calc_wrench, prerequisites_of_calc={self.discrete_state_ticket(self._xd)}
+        )
         self.DeclareVectorOutputPort("angular_velocity_command", 3, self._calc_w0d)
 
     def compute(self, x: np.ndarray, ref: np.ndarray, int_R: np.ndarray, int_p: np.ndarray, dt: float):
@@ -125,7 +134,10 @@ class TlcController(LeafSystem):
     def _update(self, context, discrete_state):
         tic = time.perf_counter()
         self._step(context, discrete_state, self._dt)
-        self.step_times.append(time.perf_counter() - tic)
+        previous = context.get_discrete_state(self._stats).get_value()
+        discrete_state.get_mutable_vector(self._stats).SetFromVector(
+            next_statistics(previous, time.perf_counter() - tic)
+        )
 
     def _step(self, context, discrete_state, dt: float):
         s = context.get_discrete_state(self._xd).get_value().copy()
