@@ -8,10 +8,12 @@ scheduler with ``--scheduler ADDRESS``), and collects one row of metrics per run
 error distributions per controller (:func:`ava_drake.plotting.plot_campaign`).
 
 Determinism: a run is a pure function of its :class:`RunSpec`. Seed ``k`` offsets the scenario's
-disturbance and noise seeds (:func:`ava_drake.compare.seeded`) and draws the model-uncertainty
+disturbance and noise seeds (as :func:`ava_app.compare.seeded`) and draws the model-uncertainty
 sample from ``numpy.random.default_rng([UNCERTAINTY_SEED, k])``; both controllers of one seed fly
-the same sample (a paired comparison). Rerunning the same seeds gives the same rows, bit for bit,
-except the wall-clock columns (:data:`TIMING_COLUMNS`).
+the same sample (a paired comparison). The seeds are Context parameters, so a worker builds one
+diagram per (assembly, scenario, controller, model sample) and flies each seed in a fresh Context
+of it; without model uncertainty every seed shares one diagram. Rerunning the same seeds gives
+the same rows, bit for bit, except the wall-clock columns (:data:`TIMING_COLUMNS`).
 
 A run that raises, or stops early (a diverged :class:`~ava_drake.simulation.ExitStatus`), is a
 row with its ``status`` and ``reason``; the campaign goes on.
@@ -24,6 +26,7 @@ import math
 import os
 import time
 import traceback
+from collections import OrderedDict
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -33,10 +36,10 @@ import numpy as np
 
 from ava_drake.errors import AvaInputError
 from ava_drake.params import load_assembly
-from ava_drake.scenarios import load_scenario
-from diagrams import run_simulation
+from ava_drake.scenarios import Scenario, load_scenario
+from diagrams import AvaDiagram, build_diagram, run_diagram
 
-from .compare import run_metrics, seeded
+from .compare import run_metrics
 
 UNCERTAINTY_SEED = 0x5EED  # the first entry of every uncertainty sample's seed sequence
 TIMING_COLUMNS = (
@@ -157,8 +160,41 @@ def apply_sample(scenario: Any, sample: dict[str, float]) -> Any:
     )
 
 
-def run_one(spec: RunSpec) -> dict[str, Any]:
-    """Fly one run; never raises: an exception or an early stop is a row with its reason."""
+DIAGRAM_CACHE_SIZE = 4  # built diagrams a worker keeps (one per assembly, scenario, controller, model sample)
+_DIAGRAMS: OrderedDict[tuple, tuple[AvaDiagram, Scenario]] = OrderedDict()
+
+
+def _diagram_key(spec: RunSpec, sample: dict[str, float]) -> tuple:
+    """What a built diagram depends on: everything of the spec but the seed, and the model sample (which
+    changes the assemblies; the seeds only change Context parameters)."""
+    return (repr(spec.assembly), repr(spec.scenario), spec.controller, spec.duration, tuple(sorted(sample.items())))
+
+
+def _diagram_for(spec: RunSpec, sample: dict[str, float], reuse: bool) -> tuple[AvaDiagram, Scenario]:
+    """The diagram of ``spec`` without its seed (built, or this worker's from an earlier seed) and its scenario."""
+    key = _diagram_key(spec, sample)
+    if reuse and key in _DIAGRAMS:
+        _DIAGRAMS.move_to_end(key)
+        return _DIAGRAMS[key]
+    sc = load_scenario(spec.scenario)
+    if spec.duration is not None:
+        sc = sc.with_duration(spec.duration)
+    sc = apply_sample(sc, sample)
+    built = (build_diagram(load_assembly(spec.assembly), sc, spec.controller), sc)
+    if reuse:
+        _DIAGRAMS[key] = built
+        while len(_DIAGRAMS) > DIAGRAM_CACHE_SIZE:
+            _, (old, _) = _DIAGRAMS.popitem(last=False)
+            _release(old)
+    return built
+
+
+def run_one(spec: RunSpec, reuse: bool = True) -> dict[str, Any]:
+    """Fly one run; never raises: an exception or an early stop is a row with its reason.
+
+    ``reuse``: fly the seed in a fresh Context of this worker's diagram for the same assembly, scenario,
+    controller and model sample (built by an earlier seed), rather than building one; the row is the same
+    (tests/test_campaign.py), the build is saved."""
 
     sample = spec.uncertainty.sample(spec.seed)
     row: dict[str, Any] = {
@@ -174,17 +210,18 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     }
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        sc = load_scenario(spec.scenario)
-        if spec.duration is not None:
-            sc = sc.with_duration(spec.duration)
-        sc = apply_sample(seeded(sc, spec.seed), sample)
-        result = run_simulation(load_assembly(spec.assembly), sc, spec.controller)
+        ava, sc = _diagram_for(spec, sample, reuse)
+        # seed k offsets the scenario's disturbance and noise seeds (ava_app.compare.seeded), in the Context
+        context = ava.new_context(sc.disturbance.seed + spec.seed, sc.noise.seed + spec.seed)
+        result = run_diagram(ava, context=context)
         row["sim_time_s"] = result.sim_time
         row["status"] = result.status.name
         row["reason"] = "" if result.ok else result.message
         if result.log:
             row.update({k: v for k, v in run_metrics(result).items() if k != "status"})
-        _release(result)
+        result.log.clear()
+        if not reuse:
+            _release(ava)
     except Exception as e:  # noqa: BLE001 (a failed run is a row, not the end of the campaign)
         where = traceback.extract_tb(e.__traceback__)[-1]
         row["status"] = "ERROR"
@@ -194,17 +231,15 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     return row
 
 
-def _release(result: Any) -> None:
-    """Drop what a finished run holds. A pydrake diagram of Python systems is kept alive from C++
-    (pybind keep-alive), so without this every run's log and controller stayed in the worker:
-    measured 8 MB per MPC run of 0.5 s, 2.5 MB with this."""
-    ava = getattr(result, "ava", None)
-    if ava is not None:
-        for system in (ava.controller, ava.allocator, ava.recorder):
-            if system is not None:
-                vars(system).clear()
-        vars(ava).clear()
-    result.log.clear()
+def _release(ava: AvaDiagram) -> None:
+    """Drop what a diagram no longer used holds. A pydrake diagram of Python systems is kept alive from C++
+    (pybind keep-alive), so without this every built diagram's controller stayed in the worker (measured
+    before the reuse: 8 MB per MPC run of 0.5 s, 2.5 MB with this)."""
+    ava.close()
+    for system in (ava.controller, ava.allocator, ava.recorder):
+        if system is not None:
+            vars(system).clear()
+    vars(ava).clear()
 
 
 def plan(

@@ -11,6 +11,7 @@ import sys
 import numpy as np
 import pytest
 
+from ava_app import campaign as campaign_module
 from ava_app.campaign import (
     TIMING_COLUMNS,
     RunSpec,
@@ -21,6 +22,7 @@ from ava_app.campaign import (
     parse_uncertainty,
     plan,
     run_campaign,
+    run_one,
     write_csv,
 )
 from ava_drake.errors import AvaInputError
@@ -138,6 +140,21 @@ def test_rerun_gives_identical_rows(campaign, client, tmp_path):
     assert len(back) == len(rows)
     assert [float(b["pos_rms_m"]) for b in back[:4]] == [r["pos_rms_m"] for r in rows[:4]]
     assert back[5]["status"] == "ERROR" and back[5]["pos_rms_m"] == ""
+
+
+def test_a_diagram_reused_across_seeds_gives_the_rows_of_fresh_ones():
+    """Without model uncertainty, a worker builds one diagram per controller and flies every seed in a fresh
+    Context of it (the seeds are Context parameters): the rows equal those of a diagram built per run."""
+    specs = plan("prototype", ["hover-wind"], ["tlc", "mpc"], 3, None, duration=0.25)
+    campaign_module._DIAGRAMS.clear()
+    reused = [run_one(s) for s in specs]
+    assert len(campaign_module._DIAGRAMS) == 2  # tlc and mpc, each shared by seeds 0, 1 and 2
+    fresh = [run_one(s, reuse=False) for s in specs]
+    assert all(r["status"] == "COMPLETE" for r in reused)
+    assert deterministic(reused) == deterministic(fresh)
+    # the seeds reached the plant: seed 0 and seed 1 of the TLC differ
+    assert reused[0]["pos_rms_m"] != reused[2]["pos_rms_m"]
+    campaign_module._DIAGRAMS.clear()
 
 
 def _cli(args: list[str], cwd) -> subprocess.CompletedProcess:
