@@ -271,6 +271,7 @@ def _absolute(spec: Any) -> Any:
 
 def default_cluster(workers: int | None = None) -> Any:
     """A LocalCluster on loopback only: one process per core (or ``workers``), one thread each."""
+    # Dask: 0.32 s to import (measured), so only when a campaign asks for a cluster
     from distributed import LocalCluster
 
     n = workers or os.cpu_count() or 1
@@ -300,7 +301,7 @@ def run_campaign(
             if progress:
                 progress(k + 1, len(specs))
         return rows  # type: ignore[return-value]
-    from distributed import as_completed
+    from distributed import as_completed  # Dask (0.32 s to import), only when a client was given
 
     futures = client.map(run_one, specs, pure=False)
     index = {f.key: k for k, f in enumerate(futures)}

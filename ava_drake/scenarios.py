@@ -8,7 +8,7 @@ N, N·m, rad/s². Every problem raises :class:`ScenarioError` naming the field.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -93,8 +93,6 @@ class Scenario:
         return payload_state(self.initial_position, q, self.initial_velocity, self.initial_angular_velocity)
 
     def with_duration(self, duration: float) -> Scenario:
-        from dataclasses import replace
-
         if not (math.isfinite(duration) and duration > 0):
             raise ScenarioError(f"duration = {duration!r}: must be a finite number of seconds > 0")
         return replace(self, duration=float(duration))

@@ -35,6 +35,7 @@ RUNS = {
 def _run(
     assembly: str, scenario: str, controller: str = "tlc", allocator: str = "pinv", duration: float = DURATION
 ) -> dict[str, np.ndarray]:
+    # imported at call time, so that the tool runs on the tree it measures, before and after a layout change
     from ava_drake.params import load_assembly
     from ava_drake.scenarios import load_scenario
 

@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import json
 
+import yaml
+
 from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
 from diagrams.bench import closed_loop_states
@@ -25,8 +27,6 @@ from mpc.config import DEFAULT
 
 
 def main() -> None:
-    import yaml
-
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--horizon", type=int, default=None)
