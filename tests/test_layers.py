@@ -149,3 +149,39 @@ def test_no_project_import_is_hidden_inside_a_function(planted: bool, monkeypatc
         assert any(f.startswith("ava_drake/errors.py") for f in _function_local_project_imports())
     else:
         assert _function_local_project_imports() == []
+
+
+HEAVY = {"casadi", "matplotlib", "scipy", "distributed"}  # optional or slow to import: may load on first use
+
+
+def _function_local_third_party_imports() -> list[tuple[str, str, bool]]:
+    """(where, module, has a comment) for every function-local import of the library packages."""
+    found = []
+    for pkg in PACKAGES:
+        for path in sorted((REPO / pkg).rglob("*.py")):
+            lines = path.read_text().splitlines()
+            tree = ast.parse("\n".join(lines), str(path))
+            for fn in ast.walk(tree):
+                if not isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+                    continue
+                for node in ast.walk(fn):
+                    if isinstance(node, ast.ImportFrom) and node.level == 0:
+                        names = [node.module or ""]
+                    elif isinstance(node, ast.Import):
+                        names = [a.name for a in node.names]
+                    else:
+                        continue
+                    # a comment on the line, or above the group of imports it belongs to
+                    k = node.lineno - 1
+                    while k > 0 and lines[k - 1].strip().startswith(("from ", "import ")):
+                        k -= 1
+                    commented = "#" in lines[node.lineno - 1] or lines[k - 1].strip().startswith("#")
+                    found += [(f"{path.relative_to(REPO)}:{node.lineno}", n, commented) for n in names]
+    return found
+
+
+def test_function_local_imports_are_only_heavy_dependencies_with_a_reason():
+    found = _function_local_third_party_imports()
+    assert {m.split(".")[0] for _, m, _ in found} <= HEAVY, found
+    assert [w for w, _, commented in found if not commented] == []
+    assert len(found) >= 10  # the walker sees them (measured 24: CasADi, matplotlib, scipy, Dask)
