@@ -27,9 +27,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
+from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import VectorLogSink
 
@@ -89,7 +89,7 @@ class AvaDiagram:
     recorder: FlightRecorder | None
     plant: PlantPorts
     sensor: PayloadStateSensor | None
-    visualizer: Any = None
+    visualizer: MeshcatAssemblyVisualizer | None = None
     statistics_log: VectorLogSink | None = None
     allocation_log: VectorLogSink | None = None  # the bounded allocator's allocation_status, per log period
 
@@ -131,12 +131,12 @@ def build_diagram(
     scenario: Scenario,
     controller: str = "tlc",
     plant: str = "sim",
-    meshcat: Any = None,
+    meshcat: Meshcat | None = None,
     *,
     record: bool = True,
     log_period: float | None = None,
     visualizer_period: float = 1.0 / 32.0,
-    plant_options: dict[str, Any] | None = None,
+    plant_options: dict[str, object] | None = None,
     allocator: str = "pinv",
 ) -> AvaDiagram:
     """Build the closed loop for ``assembly`` flying ``scenario``.

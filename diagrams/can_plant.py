@@ -22,7 +22,6 @@ world ENU, R_WP as a quaternion, w_WP_P), sampled-and-held at the FMU's rate. In
 from __future__ import annotations
 
 import uuid
-from typing import Any
 
 import can
 import numpy as np
@@ -114,7 +113,7 @@ def add_can_plant(
     fmu_period: float = 1.0 / 512.0,
     state_source: LeafSystem | None = None,
     restarts: list[tuple[int, float]] | None = None,
-) -> Any:
+) -> PlantPorts:
     """Add the CAN bridge (and in SIL the emulated sub-aircraft); returns ``PlantPorts``.
 
     Rates (measured on independent-6d, 15 s, SIL vs the pure simulation's attitude RMS error):
