@@ -5,7 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+from .seeded import SeededSystem
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,7 @@ class _BoundedSignal:
         return self.bias + np.sin(self.omega * t + self.phase) @ self.dirs
 
 
-class DisturbanceSource(LeafSystem):
+class DisturbanceSource(SeededSystem):
     """Disturbance inputs of eqs. (1) and (3), bounded by construction (Theorem 1's b_0, b_i).
 
     .. pydrake_system::
@@ -75,7 +76,7 @@ class DisturbanceSource(LeafSystem):
         self._omega = self._f.omega
         self._memo: tuple[int, float, np.ndarray] | None = None
         # the seed is a numeric parameter of the Context: one built diagram flies any seed
-        self._seed_index = self.DeclareNumericParameter(BasicVector([float(spec.seed)]))
+        self._declare_seed(spec.seed, "disturbance")
         deps = {self.time_ticket(), self.all_parameters_ticket()}
         self.DeclareVectorOutputPort("disturbance_wrench", 6, self._calc_wrench, prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("sub_disturbance", 3 * n, self._calc_subs, prerequisites_of_calc=deps)
@@ -100,17 +101,6 @@ class DisturbanceSource(LeafSystem):
                 np.array([g.dirs for g in sig]),
             )
         return self._draws[seed]
-
-    def set_seed(self, context: Context, seed: int) -> None:
-        """Fly the disturbance of ``seed`` in ``context`` (this system's own, or a diagram's root Context)."""
-        if int(seed) != seed or seed < 0:
-            raise ValueError(f"disturbance seed {seed!r}: a seed must be a whole number >= 0")
-        ctx = self.GetMyMutableContextFromRoot(context)
-        ctx.get_mutable_numeric_parameter(self._seed_index).SetAtIndex(0, float(seed))
-
-    def seed(self, context: Context) -> int:
-        """The seed flown in this system's own ``context``."""
-        return int(context.get_numeric_parameter(self._seed_index).GetAtIndex(0))
 
     def _all(self, t: float, seed: int | None = None) -> np.ndarray:
         """[2 + n, 3]: force, torque, then each sub-aircraft's d_i at time t (memo of the last t)."""

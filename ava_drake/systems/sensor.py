@@ -6,10 +6,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from ..rotations import quat_multiply, quat_normalize
 from ..state import PAYLOAD_STATE_SIZE, P, Q, V, W
+from .seeded import SeededSystem
 
 
 @dataclass(frozen=True)
@@ -28,7 +28,7 @@ class NoiseSpec:
         return max(self.position, self.velocity, self.attitude, self.angular_velocity) > 0
 
 
-class PayloadStateSensor(LeafSystem):
+class PayloadStateSensor(SeededSystem):
     """What the central FMU reports: the true payload state plus noise.
 
     .. pydrake_system::
@@ -65,7 +65,7 @@ class PayloadStateSensor(LeafSystem):
         # the last sample (seed, k, noise): held for a period, asked for many times
         self._memo: tuple[int, int, np.ndarray] | None = None
         # the seed is a numeric parameter of the Context: one built diagram flies any seed
-        self._seed_index = self.DeclareNumericParameter(BasicVector([float(spec.seed)]))
+        self._declare_seed(spec.seed, "noise")
         self._in = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
         self.DeclareVectorOutputPort("payload_state_measured", PAYLOAD_STATE_SIZE, self._calc)
 
@@ -73,17 +73,6 @@ class PayloadStateSensor(LeafSystem):
         """The 12 noise values of sample k (position, velocity, attitude, rate) for ``seed`` (the spec's by default)."""
         seed = self.spec.seed if seed is None else seed
         return np.random.default_rng([seed, k]).normal(size=12) * self._sigma
-
-    def set_seed(self, context: Context, seed: int) -> None:
-        """Use the noise of ``seed`` in ``context`` (this system's own, or a diagram's root Context)."""
-        if int(seed) != seed or seed < 0:
-            raise ValueError(f"noise seed {seed!r}: a seed must be a whole number >= 0")
-        ctx = self.GetMyMutableContextFromRoot(context)
-        ctx.get_mutable_numeric_parameter(self._seed_index).SetAtIndex(0, float(seed))
-
-    def seed(self, context: Context) -> int:
-        """The seed used in this system's own ``context``."""
-        return int(context.get_numeric_parameter(self._seed_index).GetAtIndex(0))
 
     def _held_noise(self, k: int, seed: int) -> np.ndarray:
         if self._memo is None or self._memo[0] != seed or self._memo[1] != k:
