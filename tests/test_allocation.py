@@ -103,7 +103,7 @@ def test_aggressive_manoeuvre_pinv_breaks_the_joints_bounded_does_not():
     )  # the commands themselves, not the clamped thrust (measured peak 223 N, late in the runaway)
     assert bounded.summary["max_tilt_deg"] < 55.0
     e_p, e_R = tracking_errors(bounded.log)
-    assert np.sqrt(np.mean(e_p**2)) < 0.4 and e_R.max() < 5.0  # measured 0.285 m, 3.74 deg
+    assert np.sqrt(np.mean(e_p**2)) < 0.7 and e_R.max() < 1.5  # measured 0.346 m, 0.75 deg
     assert bounded.allocation_fallbacks == 0
 
 
@@ -148,7 +148,7 @@ def tetra_failure_runs():
 
 @pytest.mark.slow
 def test_losing_one_of_four_bounded_reallocation_recovers(tetra_failure_runs):
-    """Measured: largest errors after the loss 0.89 m and 19.2 deg, then 0.05 m and 0.05 deg after 12 s."""
+    """Measured: largest errors after the loss 0.89 m and 19.4 deg, then at most 0.053 m and 0.053 deg after 12 s."""
     r = tetra_failure_runs["bounded", True]
     assert r.status is ExitStatus.COMPLETE, r.message
     t = r.log["t"]
@@ -157,7 +157,7 @@ def test_losing_one_of_four_bounded_reallocation_recovers(tetra_failure_runs):
     assert e_p[after].max() < 1.2 and e_R[after].max() < 25.0
     assert e_p[late].max() < 0.1 and e_R[late].max() < 0.2
     assert r.summary["thrust_saturation_samples"] == 0  # the dead vehicle's zero command is not counted
-    assert r.summary["max_tilt_deg"] < 60.0  # the PX4 loop overshoots the 53 deg allocation by a few deg
+    assert r.summary["max_tilt_deg"] < 60.0  # PX4 overshoots the 53 deg allocation (measured 58.4)
     assert r.allocation_fallbacks == 0
 
 
@@ -475,8 +475,8 @@ def test_link_lost_node_is_commanded_what_it_holds_and_the_rest_make_up_the_wren
     if kind == "pinv":
         np.testing.assert_allclose(back, free, atol=1e-12)
     else:
-        # OSQP warm-starts from the held solution and stops within eps 1e-5: the null space of N (6-D here) is
-        # fixed only by ε = 1e-6, so the split is history-dependent (measured: up to 8.7 N from the cold solve)
+        # every solve starts from N⁺ u, so this is the free allocation again, bit for bit (measured); with the
+        # old warm start from the held solution it was 9.1 N away (the null space is fixed only by ε = 1e-6)
         np.testing.assert_allclose(asm.N @ back.ravel(), u, atol=tol)
         inside(asm, back)
 

@@ -221,8 +221,8 @@ class BoundedAllocator(LeafSystem):
     ``torque_priority`` ρ (100 by default) puts the torque first when both cannot be met, as PX4's
     mixer puts roll and pitch before collective thrust: a platform that loses attitude loses its
     force direction too (measured on tetra4 losing a vehicle with the joint stops on: ρ = 1 flips
-    it and runs away, ρ = 30, 100 and 300 recover with a largest attitude error of 20.5°, 19.2° and
-    17.4°). A solution is used under the policy shared with the MPC
+    it and runs away, ρ = 30, 100 and 300 recover with a largest attitude error of 20.6°, 19.4° and
+    17.5°). A solution is used under the policy shared with the MPC
     (:func:`ava_drake.osqp_status.usable_solution`: ``solved`` only, not ``solved inaccurate``); otherwise
     the pseudo-inverse allocation is used instead, and the output ``allocation_status`` says so.
 
