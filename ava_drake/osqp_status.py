@@ -8,18 +8,26 @@ Both OSQP users, the MPC (``mpc/qp.py``) and the bounded allocator
   only within 10 times the tolerances set (OSQP's documentation, "Status values"). Not used: the caller
   falls back (MPC: the previous plan, shifted; allocator: the pseudo-inverse), as for any other status.
   Why: both users already have a safe fallback, and "inaccurate" is rare here (measured over the test
-  suite: the allocator 0 of 23,086 solves, the MPC 11 of 8,342, all at the iteration limit), so
-  accepting it would buy little and would change the MPC's published figures (accepting those with a
-  primal residual <= 1e-3 was tried: ``ava compare``'s hover-uncertain MPC runs moved by up to 4e-4
-  relative and lost their 2 fallbacks each). The MPC's iteration limit, not this policy, is the lever.
+  suite, below: the allocator 0 of 25,659 solves, the MPC 1 of 8,769, at the iteration limit), so
+  accepting it would buy little. Before commit 29b809b, accepting those with a primal residual <= 1e-3
+  was tried: ``ava compare``'s hover-uncertain MPC runs moved by up to 4e-4 relative and lost their 2
+  fallbacks each. Since 29b809b those runs have no fallback at all (``docs/compare/results.csv``: every
+  MPC solve there returned ``solved``), so this policy does not change ``ava compare``'s figures, and
+  the test suite's one "inaccurate" MPC solve (primal residual 1.4e-3) would not pass that 1e-3
+  threshold either.
+  The MPC's iteration limit, not this policy, is the lever.
 - anything else (maximum iterations, infeasible, non-convex, …): not used.
 
 A solution whose ``x`` is missing or not finite is never used.
 
-Measured over the whole test suite (issue 12): the bounded allocator returned ``solved`` 23,083 times,
-``maximum iterations reached`` 3 times and never ``solved inaccurate``; the MPC returned ``solved`` 8,304
-times, ``maximum iterations reached`` 27 and ``solved inaccurate`` 11 (primal residuals 1.8e-7 to 1.6e-3,
-all at the iteration limit).
+Measured over the whole test suite (issue 12) on 2026-12-15 at commit fc34767 (after 29b809b: the MPC
+seeds every solve from its Context, the allocator starts each from the pseudo-inverse), running
+``pytest -p no:cacheprovider -n 2 tests/`` with ``osqp.OSQP.solve`` wrapped to record every call's status,
+the subprocesses of the CLI, bench, campaign and notebook tests included (run twice: identical counts):
+the bounded allocator returned ``solved`` 25,657 times, ``maximum iterations reached`` 2 times (both in
+tests that set ``max_iter=1``) and never ``solved inaccurate``; the MPC returned ``solved`` 8,741 times,
+``maximum iterations reached`` 27 (26 in a test that sets ``osqp_max_iter=1``) and ``solved inaccurate``
+once (primal residual 1.4e-3, at the iteration limit of 400).
 
 :func:`status_name` keeps the counters readable: OSQP's own string (``"solved"``,
 ``"solved inaccurate"``, ``"maximum iterations reached"``, …).
