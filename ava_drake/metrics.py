@@ -78,15 +78,22 @@ def settling_time(t: np.ndarray, err: np.ndarray, bound: float) -> float:
     return float(t[k]) if k < len(t) else math.inf
 
 
+CONE_OVERRUN_LIMIT_DEG = 1.0  # deg: a run whose quadrotors pass their cone by more is not physical
+
+
 def summarize_run(
     log: dict[str, np.ndarray], assembly: Assembly | None = None, failures: Iterable[Failure] = ()
 ) -> dict[str, Any]:
     """RMS / max errors over the run and its last 20 %, final errors, limit counts.
 
     The limit counts (``cone_violation_samples``, ``thrust_saturation_samples``: samples × sub-aircraft
-    with the tilt past the joint cone, or the thrust command outside [T_min, T_max]) leave out a
+    with the tilt past the joint cone, i.e. pressing its stop, or the thrust command outside
+    [T_min, T_max]) and ``cone_overrun_max_deg`` (how far past its cone a quadrotor went; ``physical``
+    is False past :data:`CONE_OVERRUN_LIMIT_DEG`) leave out a
     sub-aircraft from its failure time on (``failures``: the scenario's :class:`Failure` list): a dead
-    vehicle's zero command or limp tilt is not a limit the allocator broke.
+    vehicle's zero command or limp tilt is not a limit the allocator broke. With the stops' couple
+    logged (``stop_torque``): ``stop_contact_s`` (s with any quadrotor on its stop) and
+    ``stop_torque_peak_Nm`` (the largest couple on one quadrotor).
     """
     e_p, e_R = tracking_errors(log)
     _require_finite(log["t"], e_p, "the position error (log keys p0, p0_ref)")
@@ -113,6 +120,11 @@ def summarize_run(
         "thrust_max_N": float(log["thrust"].max()),
         "thrust_min_N": float(log["thrust"].min()),
     }
+    if "stop_torque" in log:  # the joint stops' couple on each quadrotor, [K, n, 3] N·m
+        mag = np.linalg.norm(log["stop_torque"], axis=2)
+        dt = float(np.median(np.diff(log["t"]))) if K > 1 else 0.0
+        out["stop_contact_s"] = float(np.count_nonzero(mag.max(axis=1) > 0.0) * dt)
+        out["stop_torque_peak_Nm"] = float(mag.max(initial=0.0))
     if assembly is not None:
         ids = [s.node_id for s in assembly.subs]
         alive = np.ones_like(log["tilt"], dtype=bool)
@@ -122,6 +134,11 @@ def summarize_run(
         tilt = log["tilt"]
         out["max_tilt_deg"] = float(np.degrees(np.max(np.where(alive, tilt, 0.0))))
         out["cone_violation_samples"] = int(np.sum((tilt > cone[None, :]) & alive))
+        # the stops are springs: pressed, a quadrotor sits a little past its cone; past 1 deg the run
+        # rests on a state the hardware's stop would not allow
+        overrun = np.degrees(np.max(np.where(alive, tilt - cone[None, :], 0.0), initial=0.0))
+        out["cone_overrun_max_deg"] = max(0.0, float(overrun))
+        out["physical"] = bool(out["cone_overrun_max_deg"] <= CONE_OVERRUN_LIMIT_DEG)
         tcmd = log["thrust_command"]
         out["thrust_saturation_samples"] = int(
             np.sum(

@@ -56,6 +56,8 @@ class SubAircraft:
     cone_half_angle: float  # rad, joint range from the platform normal
     heading: float  # rad, yaw of this quadrotor relative to the payload's heading (Remark 4)
     torque_scale: np.ndarray  # N·m per unit of PX4's normalised torque, body axes
+    stop_stiffness: float  # N·m/rad, the joint stop's spring (ava_drake.systems.joint_stops)
+    stop_damping: float  # N·m·s/rad, the joint stop's damper
 
 
 @dataclass(frozen=True)
@@ -206,6 +208,8 @@ class Assembly:
             "thrust_min": self.thrust_min.tolist(),
             "thrust_max": self.thrust_max.tolist(),
             "cone_half_angle_deg": [math.degrees(s.cone_half_angle) for s in self.subs],
+            "joint_stop_stiffness": [s.stop_stiffness for s in self.subs],
+            "joint_stop_damping": [s.stop_damping for s in self.subs],
             "node_ids": [s.node_id for s in self.subs],
             "sub_names": [s.name for s in self.subs],
         }
@@ -263,11 +267,28 @@ def _build(data: dict, source: str) -> Assembly:
         tscale = s.array("torque_scale", (3,), unit="N m per unit normalised torque")
         if np.any(tscale <= 0):
             raise s.err("torque_scale", tscale.tolist(), "every entry must be > 0 (N m)")
+        # the stop holds the full roll/pitch torque within half a degree of the cone, at ζ = 0.7 on the
+        # quadrotor's roll inertia, unless the file says otherwise
+        k_default = float(max(tscale[0], tscale[1]) / math.radians(0.5))
+        k_stop = s.number("joint_stop_stiffness", k_default, positive=True, unit="N m/rad")
+        c_default = 2.0 * 0.7 * math.sqrt(k_stop * float(inertia[0, 0]))
+        c_stop = s.number("joint_stop_damping", c_default, nonneg=True, unit="N m s/rad")
         s.finish()
         subs.append(
             SubAircraft(
-                sub_name, node_id, h, mass, inertia, tmin, tmax, math.radians(cone), math.radians(heading), tscale
-            )
+                sub_name,
+                node_id,
+                h,
+                mass,
+                inertia,
+                tmin,
+                tmax,
+                math.radians(cone),
+                math.radians(heading),
+                tscale,
+                k_stop,
+                c_stop,
+            )  # fmt: skip
         )
     ids = [s.node_id for s in subs]
     if len(set(ids)) != len(ids):

@@ -65,7 +65,7 @@ class Scenario:
     added_mass: float = 0.0  # kg, on the platform, unknown to the controller
     added_mass_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, F2
     added_inertia: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # kg·m², about its own COM
-    joint_stops: bool = False  # the plant's ball joints stop at their cone (see PayloadDynamics)
+    joint_stops: bool = True  # the ball joints stop at their cone: a couple on quadrotor and platform (JointStops)
     model_mass_scale: float = 1.0  # controller's belief of payload mass / truth
     model_inertia_scale: float = 1.0  # controller's belief of payload inertia / truth
     model_com_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, controller's COM error, F2
@@ -153,7 +153,7 @@ def load_scenario(spec: str | Path | dict = "hover") -> Scenario:
     added = pl.number("added_mass", 0.0, nonneg=True, unit="kg")
     added_off = pl.array("added_mass_offset", (3,), [0, 0, 0], unit="m")
     added_I = pl.inertia("added_inertia") if pl.has("added_inertia") else np.zeros((3, 3))
-    stops = pl.raw("joint_stops", False)
+    stops = pl.raw("joint_stops", True)
     if not isinstance(stops, bool):
         raise pl.err("joint_stops", stops, "must be true or false")
     pl.finish()

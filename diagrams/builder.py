@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import VectorLogSink
+from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
 from ava_drake.errors import AvaInputError
 from ava_drake.params import Assembly
@@ -204,6 +204,11 @@ def build_diagram(
         builder.Connect(reference, recorder.GetInputPort("reference"))
         builder.Connect(ctrl.GetOutputPort("wrench_command"), recorder.GetInputPort("wrench_command"))
         builder.Connect(alloc.GetOutputPort("thrust_command"), recorder.GetInputPort("thrust_command"))
+        if ports.stop_torque is not None:
+            builder.Connect(ports.stop_torque, recorder.GetInputPort("stop_torque"))
+        else:  # a plant without stops (or one that does not expose them): no couple
+            zeros = builder.AddNamedSystem("no_stop_torque", ConstantVectorSource(np.zeros(3 * plant_asm.n)))
+            builder.Connect(zeros.get_output_port(), recorder.GetInputPort("stop_torque"))
 
     stats_log = alloc_log = None
     if record and alloc.HasOutputPort("allocation_status"):

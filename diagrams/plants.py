@@ -1,7 +1,8 @@
 """The plant sides the builder can wire: their port bundle (``PlantPorts``) and the simulated plant.
 
 ``add_simulated_plant`` is the paper's Figure 3 below the allocator: per sub-aircraft a PX4 attitude
-controller and attitude dynamics (eq. 3), and the payload dynamics (eqs. 1-2, 4-5). The CAN plant
+controller and attitude dynamics (eq. 3), the payload dynamics (eqs. 1-2, 4-5), and (on by default,
+``joint_stops`` in the scenario) the joints' stops coupling each quadrotor to the platform at its cone. The CAN plant
 (``diagrams.can_plant``) reuses it for the emulated nodes' side in SIL.
 """
 
@@ -22,6 +23,7 @@ from ava_drake.scenarios import Scenario
 from ava_drake.state import Q, sub_state
 from ava_drake.systems import (
     DisturbanceSource,
+    JointStops,
     PayloadDynamics,
     Px4AttitudeController,
     SubAircraftAttitudeDynamics,
@@ -39,6 +41,7 @@ class PlantPorts:
     thrust: OutputPort | None = None  # n, applied thrust, N
     torque: OutputPort | None = None  # 3n, applied torques, N·m
     systems: dict[str, Any] = field(default_factory=dict)
+    stop_torque: OutputPort | None = None  # 3n, the joint stops' couple on each quadrotor, N·m, world
     true_payload_state: OutputPort | None = None  # 13: the plant's own state when it differs from payload_state
     closers: list[Callable[[], None]] = field(default_factory=list)  # called by AvaDiagram.close()
     link_health: OutputPort | None = None  # n: 1 while a node's telemetry is fresh (the CAN bridge)
@@ -68,7 +71,7 @@ def add_simulated_plant(
         raise AvaInputError(f"plant 'sim' takes no options; got {sorted(options)}")
     n = asm.n
     x0 = scenario.initial_payload_state()
-    payload = builder.AddNamedSystem("payload_dynamics", PayloadDynamics(asm, x0, joint_stops=scenario.joint_stops))
+    payload = builder.AddNamedSystem("payload_dynamics", PayloadDynamics(asm, x0))
     if not external_setpoints:
         att_demux = builder.AddNamedSystem("attitude_command_demux", Demultiplexer(4 * n, 4))
         thr_demux = builder.AddNamedSystem("thrust_command_demux", Demultiplexer(n, 1))
@@ -102,6 +105,16 @@ def add_simulated_plant(
         ctrls.append(ctl)
     builder.Connect(sub_mux.get_output_port(0), payload.GetInputPort("sub_states"))
     builder.Connect(thrust_mux.get_output_port(0), payload.GetInputPort("thrust"))
+    stops = None
+    if scenario.joint_stops:  # the cones as hard stops: a couple between each quadrotor and the platform
+        stops = builder.AddNamedSystem("joint_stops", JointStops(asm))
+        builder.Connect(payload.GetOutputPort("payload_state"), stops.GetInputPort("payload_state"))
+        builder.Connect(sub_mux.get_output_port(0), stops.GetInputPort("sub_states"))
+        builder.Connect(stops.GetOutputPort("platform_stop_torque"), payload.GetInputPort("platform_stop_torque"))
+        stop_demux = builder.AddNamedSystem("stop_torque_demux", Demultiplexer(3 * n, 3))
+        builder.Connect(stops.GetOutputPort("stop_torque"), stop_demux.get_input_port(0))
+        for i, dyn in enumerate(subs):
+            builder.Connect(stop_demux.get_output_port(i), dyn.GetInputPort("stop_torque"))
     return PlantPorts(
         attitude_command=None if external_setpoints else att_demux.get_input_port(0),
         thrust_command=None if external_setpoints else thr_demux.get_input_port(0),
@@ -109,5 +122,12 @@ def add_simulated_plant(
         sub_states=sub_mux.get_output_port(0),
         thrust=thrust_mux.get_output_port(0),
         torque=torque_mux.get_output_port(0),
-        systems={"payload": payload, "sub_dynamics": subs, "sub_controllers": ctrls, "disturbance": dist},
+        systems={
+            "payload": payload,
+            "sub_dynamics": subs,
+            "sub_controllers": ctrls,
+            "disturbance": dist,
+            "joint_stops": stops,
+        },
+        stop_torque=None if stops is None else stops.GetOutputPort("stop_torque"),
     )

@@ -2,6 +2,7 @@
 
 from .allocator import PseudoInverseAllocator
 from .disturbance import DisturbanceSource
+from .joint_stops import JointStops
 from .plant import PayloadDynamics, SubAircraftAttitudeDynamics
 from .px4 import Px4AttitudeController
 from .recorder import FlightRecorder
@@ -17,6 +18,7 @@ __all__ = [
     "PseudoInverseAllocator",
     "ReferenceSource",
     "DisturbanceSource",
+    "JointStops",
     "PayloadStateSensor",
     "FlightRecorder",
 ]

@@ -25,6 +25,7 @@ class PayloadDynamics(LeafSystem):
         - sub_states
         - thrust
         - disturbance_wrench (optional)
+        - platform_stop_torque (optional)
         output_ports:
         - payload_state
         - applied_wrench
@@ -41,6 +42,8 @@ class PayloadDynamics(LeafSystem):
       - ``thrust`` (n): T_i, N, the thrust each sub-aircraft applies, >= 0, required.
       - ``disturbance_wrench`` (6): d_0 = (f_W in N, world; tau_P in N·m, F1), optional
         (zero when unconnected).
+      - ``platform_stop_torque`` (3): the joint stops' couple on the platform, −Σ τ_i, N·m, F1
+        (:class:`~ava_drake.systems.joint_stops.JointStops`), optional (zero when unconnected).
 
     Output ports:
       - ``payload_state`` (13): the continuous state.
@@ -49,13 +52,10 @@ class PayloadDynamics(LeafSystem):
       - ``joint_at_limit`` (n): 1 where that tilt is past the joint's cone (the stop is hit), else 0.
     """
 
-    def __init__(self, assembly: Assembly, initial_state: np.ndarray | None = None, joint_stops: bool = False):
+    def __init__(self, assembly: Assembly, initial_state: np.ndarray | None = None):
         super().__init__()
         self.assembly = assembly
-        # joint stops: a quadrotor pressed past its ball joint's cone pushes along the cone's edge
-        self._stops = joint_stops
         self._cos_cone = np.cos([sb.cone_half_angle for sb in assembly.subs])
-        self._sin_cone = np.sin([sb.cone_half_angle for sb in assembly.subs])
         n = assembly.n
         self._n = n
         self._N = assembly.N.copy()
@@ -74,6 +74,7 @@ class PayloadDynamics(LeafSystem):
         self._sub_port = self.DeclareVectorInputPort("sub_states", SUB_STATE_SIZE * n)
         self._thrust_port = self.DeclareVectorInputPort("thrust", n)
         self._dist_port = self.DeclareVectorInputPort("disturbance_wrench", 6)
+        self._stop_port = self.DeclareVectorInputPort("platform_stop_torque", 3)
         self.DeclareStateOutputPort("payload_state", ContinuousStateIndex(0))
         self.DeclareVectorOutputPort("applied_wrench", 6, self._calc_wrench)
         self.DeclareVectorOutputPort("joint_tilt", n, lambda c, o: o.SetFromVector(np.arccos(self._cos_tilt(c))))
@@ -91,41 +92,25 @@ class PayloadDynamics(LeafSystem):
         subs = self._sub_port.Eval(context).reshape(self._n, SUB_STATE_SIZE)
         thrust = self._thrust_port.Eval(context)
         R_WP = quat_to_rotmat(x[Q])
-        z_W = quat_z_axes(subs[:, 0:4])
-        if self._stops:
-            z_W = self._clip_to_cones(z_W, R_WP[:, 2])
-        Y = eom.thrust_vectors_P(R_WP, z_W, thrust)
+        Y = eom.thrust_vectors_P(R_WP, quat_z_axes(subs[:, 0:4]), thrust)
         F0, tau0 = eom.wrench_from_thrust_vectors(self._N, Y)
         return R_WP, np.concatenate([F0, tau0])
-
-    def _clip_to_cones(self, z_W: np.ndarray, n_W: np.ndarray) -> np.ndarray:
-        """Thrust axes past their cone about the platform normal, moved onto the cone's edge."""
-        c = z_W @ n_W
-        out = z_W.copy()
-        for i in np.nonzero(c < self._cos_cone)[0]:
-            perp = z_W[i] - c[i] * n_W
-            norm = np.linalg.norm(perp)
-            side = perp / norm if norm > 1e-9 else np.array([1.0, 0.0, 0.0])
-            out[i] = self._cos_cone[i] * n_W + self._sin_cone[i] * side
-        return out
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         x = context.get_continuous_state_vector().CopyToVector()
         xl = x.tolist()
-        if self._stops:
-            R_WP, u0 = self._wrench(context, x)
-            R9 = R_WP.ravel().tolist()
-            u = u0.tolist()
-            F0, tau0 = u[0:3], u[3:6]
-        else:  # eqs. (4)-(5) in scalar code
-            R9 = quat_to_rotmat_f(xl[3:7])
-            subs = self._sub_port.Eval(context).tolist()
-            F0, tau0 = eom.wrench_from_sub_attitudes_f(R9, subs, self._thrust_port.Eval(context).tolist(), self._l_f)
+        # eqs. (4)-(5) in scalar code
+        R9 = quat_to_rotmat_f(xl[3:7])
+        subs = self._sub_port.Eval(context).tolist()
+        F0, tau0 = eom.wrench_from_sub_attitudes_f(R9, subs, self._thrust_port.Eval(context).tolist(), self._l_f)
         if self._dist_port.HasValue(context):
             d = self._dist_port.Eval(context).tolist()
             d_f, d_tau = d[0:3], d[3:6]
         else:
             d_f = d_tau = None
+        if self._stop_port.HasValue(context):  # the stops' couple: an internal torque on the platform
+            ts = self._stop_port.Eval(context).tolist()
+            tau0 = [tau0[0] + ts[0], tau0[1] + ts[1], tau0[2] + ts[2]]
         w = xl[10:13]
         a_W, alpha_P = eom.payload_accelerations_f(
             self._m_t, self._M_t_f, self._M_t_inv_f, self._g, R9, w, F0, tau0, d_f, d_tau
@@ -146,15 +131,19 @@ class SubAircraftAttitudeDynamics(LeafSystem):
         input_ports:
         - torque
         - disturbance (optional)
+        - stop_torque (optional)
         output_ports:
         - sub_state
 
-    Continuous state (7): ``sub_state``: q_WB (w, x, y, z) and w_WB_B (rad/s). The joint
-    transmits no torque, so the payload's motion does not enter (Remark 1).
+    Continuous state (7): ``sub_state``: q_WB (w, x, y, z) and w_WB_B (rad/s). Inside its cone the
+    joint transmits no torque, so the payload's motion does not enter (Remark 1); at the cone the
+    stop's couple does (``stop_torque``).
 
     Input ports:
       - ``torque`` (3): tau_i, N·m, body frame FLU, required.
       - ``disturbance`` (3): d_i, rad/s², body frame, optional (zero when unconnected).
+      - ``stop_torque`` (3): the joint stop's couple on this quadrotor, N·m, world frame
+        (:class:`~ava_drake.systems.joint_stops.JointStops`), optional (zero when unconnected).
 
     Output ports:
       - ``sub_state`` (7): the continuous state.
@@ -172,11 +161,17 @@ class SubAircraftAttitudeDynamics(LeafSystem):
         self.DeclareContinuousState(BasicVector(x0))
         self._torque_port = self.DeclareVectorInputPort("torque", 3)
         self._dist_port = self.DeclareVectorInputPort("disturbance", 3)
+        self._stop_port = self.DeclareVectorInputPort("stop_torque", 3)
         self.DeclareStateOutputPort("sub_state", ContinuousStateIndex(0))
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         x = context.get_continuous_state_vector().CopyToVector().tolist()
         tau = self._torque_port.Eval(context).tolist()
+        if self._stop_port.HasValue(context):
+            ts = self._stop_port.Eval(context)
+            if ts.any():  # world frame to body: R_WBᵀ τ
+                tb = (quat_to_rotmat(np.array(x[0:4])).T @ ts).tolist()
+                tau = [tau[0] + tb[0], tau[1] + tb[1], tau[2] + tb[2]]
         d = self._dist_port.Eval(context).tolist() if self._dist_port.HasValue(context) else None
         w = x[4:7]
         alpha = eom.sub_aircraft_angular_acceleration_f(self._J_f, self._J_inv_f, w, tau, d)

@@ -29,6 +29,7 @@ class FlightRecorder(Diagram):
         - reference
         - wrench_command
         - thrust_command
+        - stop_torque
 
     Drake publishes at t_k *before* the discrete updates due at t_k, so a held value read
     at t_k+1 is exactly the one applied over [t_k, t_k+1). :meth:`log` pairs each state
@@ -44,6 +45,8 @@ class FlightRecorder(Diagram):
       - ``wrench_command`` (6): the payload controller's u_0d, F1 (N, N·m).
       - ``thrust_command`` (n): the allocator's T_i before the PX4 clamp, N (feedthrough:
         logged as sampled at t_k, so ``thrust[k] == clip(thrust_command[k])``).
+      - ``stop_torque`` (3n): the joint stops' couple on each quadrotor, N·m, world frame (a function
+        of the state: logged as sampled at t_k; zeros from a plant without stops).
     """
 
     def __init__(self, n: int, period: float):
@@ -58,6 +61,7 @@ class FlightRecorder(Diagram):
             "reference": REFERENCE_SIZE,
             "wrench_command": 6,
             "thrust_command": n,
+            "stop_torque": 3 * n,
         }
         b = DiagramBuilder()
         mux = b.AddNamedSystem("samples_mux", Multiplexer(list(self._sizes.values())))
@@ -94,6 +98,7 @@ class FlightRecorder(Diagram):
         held = {k: rows[k][1 : K + 1] for k in ("thrust", "torque", "wrench_command")}
         # the allocator is direct feedthrough: what the PX4 loop sampled at t_k is what we read at t_k
         held["thrust_command"] = rows["thrust_command"][:K]
+        stop_torque = rows["stop_torque"][:K].reshape(K, n, 3)
         R0 = quat_to_rotmat_batch(x[:, 3:7])
         R_sub = quat_to_rotmat_batch(subs[:, :, 0:4].reshape(K * n, 4)).reshape(K, n, 3, 3)
         R0_ref = quat_to_rotmat_batch(ref[:, 9:13])
@@ -117,4 +122,5 @@ class FlightRecorder(Diagram):
             "R0_ref": R0_ref,
             "w0_ref": ref[:, 13:16],
             "tilt": np.arccos(np.clip(cos_tilt, -1.0, 1.0)),
+            "stop_torque": stop_torque,
         }

@@ -1,0 +1,122 @@
+"""The ball joints' stops: a one-sided spring-damper couple between a quadrotor and the platform."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from ..params import Assembly
+from ..rotations import quat_to_rotmat, quat_to_rotmat_batch, quat_z_axes
+from ..state import PAYLOAD_STATE_SIZE, SUB_STATE_SIZE
+
+
+def stop_couples(
+    R_WP: np.ndarray,
+    w_WP_P: np.ndarray,
+    R_WB: np.ndarray,
+    w_WB_B: np.ndarray,
+    cone: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+) -> np.ndarray:
+    """The stop couple on each quadrotor [n, 3], N·m, world frame (the platform receives the negative sum).
+
+    ``R_WP`` (3, 3) and ``w_WP_P`` (3, rad/s, F1): the platform; ``R_WB`` [n, 3, 3] and ``w_WB_B`` [n, 3]
+    (rad/s, body): the quadrotors; ``cone`` (n, rad), ``stiffness`` (n, N·m/rad), ``damping`` (n, N·m·s/rad).
+
+    With z_i = R_WB_i e3 the thrust axis, n = R_WP e3 the platform normal and θ_i = acos(z_i · n):
+    past the cone (θ_i > cone_i) the couple is ``m_i a_i`` about a_i = (z_i × n)/|z_i × n|, the axis
+    about which a positive rotation of the quadrotor returns z_i towards n, with
+    m_i = max(0, k_i (θ_i − cone_i) + c_i θ̇_i) and θ̇_i = −(ω_i − ω_0) · a_i (ω in world): a contact that
+    pushes and never pulls. Inside the cone it is exactly zero.
+    """
+    n_W = R_WP[:, 2]
+    z_W = R_WB[:, :, 2]
+    cos_t = np.clip(z_W @ n_W, -1.0, 1.0)
+    theta = np.arccos(cos_t)
+    out = np.zeros((len(cone), 3))
+    hit = theta > cone
+    if not hit.any():
+        return out
+    w0_W = R_WP @ w_WP_P
+    for i in np.flatnonzero(hit):
+        a = np.cross(z_W[i], n_W)
+        s = float(np.linalg.norm(a))
+        if s < 1e-12:  # upside down (θ = π): any axis in the platform plane returns it
+            a = R_WP[:, 0]
+        else:
+            a = a / s
+        wi_W = R_WB[i] @ w_WB_B[i]
+        theta_dot = -float((wi_W - w0_W) @ a)
+        m = stiffness[i] * (theta[i] - cone[i]) + damping[i] * theta_dot
+        if m > 0.0:
+            out[i] = m * a
+    return out
+
+
+class JointStops(LeafSystem):
+    """The cone of each ball joint as a hard stop: a one-sided spring-damper couple (DESIGN.md §8).
+
+    .. pydrake_system::
+
+        name: JointStops
+        input_ports:
+        - payload_state
+        - sub_states
+        output_ports:
+        - stop_torque
+        - platform_stop_torque
+
+    When quadrotor i's thrust axis leaves its cone about the platform normal, a couple acts on the
+    quadrotor (+τ_i) and on the platform (−τ_i) about the axis that returns it (:func:`stop_couples`).
+    Equal and opposite, so the assembly's angular momentum is conserved; inside the cone it is zero,
+    so a run that never reaches a stop is unchanged. Stiffness k_i and damping c_i per sub-aircraft
+    from the assembly file (``joint_stop_stiffness``, ``joint_stop_damping``).
+
+    Input ports (both required):
+      - ``payload_state`` (13): the platform (only R_WP and w_WP_P are read).
+      - ``sub_states`` (7n): the quadrotors' ``sub_state`` (q_WB, w_WB_B).
+
+    Output ports:
+      - ``stop_torque`` (3n): τ_i on each quadrotor, N·m, world frame.
+      - ``platform_stop_torque`` (3): −Σ τ_i on the platform, N·m, in F1.
+    """
+
+    def __init__(self, assembly: Assembly):
+        super().__init__()
+        self._n = n = assembly.n
+        self._cone = np.array([s.cone_half_angle for s in assembly.subs])
+        self._k = np.array([s.stop_stiffness for s in assembly.subs])
+        self._c = np.array([s.stop_damping for s in assembly.subs])
+        self._cos_cone = np.cos(self._cone)
+        self._x_port = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
+        self._subs_port = self.DeclareVectorInputPort("sub_states", SUB_STATE_SIZE * n)
+        self._memo: tuple[bytes, np.ndarray] | None = None
+        self.DeclareVectorOutputPort("stop_torque", 3 * n, self._calc_subs)
+        self.DeclareVectorOutputPort("platform_stop_torque", 3, self._calc_platform)
+
+    def couples(self, x: np.ndarray, subs: np.ndarray) -> np.ndarray:
+        """[n, 3] N·m, world: the couple on each quadrotor for ``payload_state`` x and ``sub_states`` subs."""
+        key = x.tobytes() + subs.tobytes()
+        if self._memo is not None and self._memo[0] == key:
+            return self._memo[1]
+        s = subs.reshape(self._n, SUB_STATE_SIZE)
+        q0 = x[3:7]
+        # fast exit: every thrust axis inside its cone (z_i · n >= cos cone), from the quaternions alone
+        R_WP = quat_to_rotmat(q0)
+        if np.all(quat_z_axes(s[:, 0:4]) @ R_WP[:, 2] >= self._cos_cone):
+            out = np.zeros((self._n, 3))
+        else:
+            R_WB = quat_to_rotmat_batch(s[:, 0:4])
+            out = stop_couples(R_WP, x[10:13], R_WB, s[:, 4:7], self._cone, self._k, self._c)
+        self._memo = (key, out)
+        return out
+
+    def _calc_subs(self, context, output):
+        x = self._x_port.Eval(context)
+        output.SetFromVector(self.couples(x, self._subs_port.Eval(context)).reshape(-1))
+
+    def _calc_platform(self, context, output):
+        x = self._x_port.Eval(context)
+        tau_W = -self.couples(x, self._subs_port.Eval(context)).sum(axis=0)
+        output.SetFromVector(quat_to_rotmat(x[3:7]).T @ tau_W)
