@@ -50,6 +50,11 @@ class Envelope:
     max_position_error: float = 10.0  # m
     max_angular_rate: float = 20.0  # rad/s, payload
     max_sub_rate: float = 60.0  # rad/s, any sub-aircraft
+    ground_height: float = 0.0  # m, world z of the floor: the AVA COM reaching it ends the run
+    # m/s: a vertical speed at the floor up to this is a landing, above it a crash. Chosen (not measured):
+    # above PX4's MPC_LAND_SPEED (0.7 m/s, its default landing descent) so that a PX4-style landing
+    # counts as one; a landing gear of this class is not rated in the paper.
+    max_landing_speed: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -204,8 +209,15 @@ def load_scenario(spec: str | Path | dict = "hover") -> Scenario:
         max_position_error=e.number("max_position_error", 10.0, positive=True, unit="m"),
         max_angular_rate=e.number("max_angular_rate", 20.0, positive=True, unit="rad/s"),
         max_sub_rate=e.number("max_sub_rate", 60.0, positive=True, unit="rad/s"),
+        ground_height=e.number("ground_height", 0.0, unit="m"),
+        max_landing_speed=e.number("max_landing_speed", 1.0, nonneg=True, unit="m/s"),
     )
     e.finish()
+    if p0[2] <= env.ground_height:
+        raise ScenarioError(
+            f"{source}: field 'initial.position' = {p0.tolist()}: the AVA starts at or below the floor "
+            f"(envelope.ground_height = {env.ground_height:g} m); start above it or lower the floor"
+        )
     r.finish()
     return Scenario(
         name=name,

@@ -68,6 +68,8 @@ class ExitStatus(enum.Enum):
     POSITION_RUNAWAY = "the position error exceeded the scenario's envelope"
     ANGULAR_RATE_RUNAWAY = "the payload angular rate exceeded the scenario's envelope"
     SUB_RATE_RUNAWAY = "a sub-aircraft's angular rate exceeded the scenario's envelope"
+    LANDED = "the AVA reached the floor at or below the scenario's landing speed"
+    CRASHED = "the AVA hit the floor faster than the scenario's landing speed"
 
 
 @dataclass
@@ -103,6 +105,7 @@ class _Monitor:
         self.ava = ava
         env = ava.scenario.envelope
         self.max_pos, self.max_w, self.max_sub = env.max_position_error, env.max_angular_rate, env.max_sub_rate
+        self.ground, self.max_landing = env.ground_height, env.max_landing_speed
         self.payload = ava.plant.systems.get("payload")
         self.subs = ava.plant.systems.get("sub_dynamics", [])
         self.traj = ava.scenario.trajectory
@@ -135,6 +138,10 @@ class _Monitor:
         x = self._payload_ctx.get_continuous_state_vector().CopyToVector().tolist()
         if not all(map(math.isfinite, x)):
             return self._stop(root, ExitStatus.NONFINITE_STATE, "payload state")
+        if x[2] <= self.ground:  # the floor: the first step at or below it ends the run
+            v_z = x[9]
+            status = ExitStatus.LANDED if -v_z <= self.max_landing else ExitStatus.CRASHED
+            return self._stop(root, status, f"vertical speed {-v_z:.2f} m/s down, limit {self.max_landing:g} m/s")
         if self._ref_port is not None:
             p_d = self._ref_port.Eval(self._ref_ctx)[0:3].tolist()
         else:
@@ -229,6 +236,11 @@ def run_diagram(
             break
     wall = time.perf_counter() - wall0
     log = ava.recorder.log(sim.get_context()) if ava.recorder is not None else {}
+    if log and monitor.status in (ExitStatus.LANDED, ExitStatus.CRASHED):
+        # the run stopped on the first step at or below the floor: the log ends at the last sample above it
+        above = log["p0"][:, 2] > scenario.envelope.ground_height
+        keep = int(np.argmin(above)) if not above.all() else len(above)
+        log = {k: (v[:keep] if isinstance(v, np.ndarray) and v.shape[:1] == above.shape else v) for k, v in log.items()}
     summary: dict[str, object] = dict(summarize_run(log, ava.plant_assembly, scenario.failures)) if log else {}
     summary.update({"wall_time_s": wall, "sim_time_s": t, "realtime_factor": t / wall if wall > 0 else math.inf})
     summary["status"] = monitor.status.name

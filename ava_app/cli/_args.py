@@ -16,8 +16,8 @@ EXIT_DIVERGED = 3  # a run that diverged or left its envelope (its ExitStatus on
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C
 
 EXIT_CODES_HELP = (
-    "exit codes: 0 done; 2 bad input (one line 'ava: error: ...' on stderr); 3 a run diverged or left its "
-    "envelope (the reason on stderr); 130 interrupted (Ctrl-C)"
+    "exit codes: 0 done; 2 bad input (one line 'ava: error: ...' on stderr); 3 a run diverged, left its "
+    "envelope or reached the floor, LANDED or CRASHED (the reason on stderr); 130 interrupted (Ctrl-C)"
 )
 
 
