@@ -42,6 +42,9 @@ def builtin_assemblies() -> list[str]:
     return sorted(p.stem for p in ASSEMBLY_DIR.glob("*.yaml"))
 
 
+STOP_FREQUENCY = 343.0  # rad/s, a joint stop's default sqrt(k / J_xx): 0.67 rad per 1/512 s step
+
+
 @dataclass(frozen=True)
 class SubAircraft:
     """One sub-aircraft (quadrotor) and its joint."""
@@ -267,9 +270,9 @@ def _build(data: dict, source: str) -> Assembly:
         tscale = s.array("torque_scale", (3,), unit="N m per unit normalised torque")
         if np.any(tscale <= 0):
             raise s.err("torque_scale", tscale.tolist(), "every entry must be > 0 (N m)")
-        # the stop holds the full roll/pitch torque within half a degree of the cone, at ζ = 0.7 on the
-        # quadrotor's roll inertia, unless the file says otherwise
-        k_default = float(max(tscale[0], tscale[1]) / math.radians(0.5))
+        # unless the file says otherwise: the prototype's stop frequency, sqrt(k / J_xx) = 343 rad/s (see
+        # assemblies/prototype.yaml), damped at ζ = 0.7 on the quadrotor's roll inertia
+        k_default = float(inertia[0, 0]) * STOP_FREQUENCY**2
         k_stop = s.number("joint_stop_stiffness", k_default, positive=True, unit="N m/rad")
         c_default = 2.0 * 0.7 * math.sqrt(k_stop * float(inertia[0, 0]))
         c_stop = s.number("joint_stop_damping", c_default, nonneg=True, unit="N m s/rad")

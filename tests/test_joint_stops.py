@@ -6,24 +6,43 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
+from conftest import cached_run
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer, Multiplexer
 from scipy.spatial.transform import Rotation
 
-from ava_drake.params import load_assembly
+from ava_drake.params import ASSEMBLY_DIR, load_assembly
+from ava_drake.scenarios import builtin_scenarios
 from ava_drake.systems import JointStops, PayloadDynamics, SubAircraftAttitudeDynamics
 from ava_drake.systems.joint_stops import stop_couples
 
 ASM = load_assembly("prototype")
 CONE = math.radians(55.0)
-K, C = 400.0, 3.65  # N·m/rad, N·m·s/rad: the prototype's (ava_drake/assemblies/prototype.yaml)
+K, C = 2000.0, 8.16  # N·m/rad, N·m·s/rad: the prototype's (ava_drake/assemblies/prototype.yaml)
 
 
-def test_the_prototype_stop_holds_full_px4_torque_within_half_a_degree():
+def test_the_prototype_stop_holds_full_px4_torque_within_a_tenth_of_a_degree_and_is_stable_at_the_step():
     s = ASM.subs[0]
     assert (s.stop_stiffness, s.stop_damping) == (K, C)
-    assert math.degrees(max(s.torque_scale[:2]) / s.stop_stiffness) < 0.5  # 3.18 N·m at 0.455°
+    assert math.degrees(max(s.torque_scale[:2]) / s.stop_stiffness) < 0.1  # 3.18 N·m at 0.091°
+    omega = math.sqrt(K / s.inertia[0, 0])  # rad/s, the stop's natural frequency on the roll inertia
+    assert omega * ASM.px4.rate_period < 0.7 < math.sqrt(3)  # RK3's imaginary-axis stability limit is √3
+    assert C == pytest.approx(2 * 0.7 * math.sqrt(K * s.inertia[0, 0]), abs=0.01)
+
+
+def test_an_assembly_without_stop_values_gets_the_prototypes_stop_frequency(tmp_path):
+    """Stiffness and damping default to the prototype's stop frequency (343 rad/s) and ζ = 0.7 on the
+    file's own roll inertia."""
+    text = (ASSEMBLY_DIR / "prototype.yaml").read_text()
+    keys = ("joint_stop_stiffness", "joint_stop_damping")
+    lines = [ln for ln in text.splitlines() if not ln.lstrip().startswith(keys)]
+    path = tmp_path / "no_stop_values.yaml"
+    path.write_text("\n".join(lines).replace("inertia: [0.017, 0.017, 0.030]", "inertia: [0.034, 0.034, 0.060]"))
+    s = load_assembly(str(path)).subs[0]
+    assert s.stop_stiffness == pytest.approx(0.034 * 343.0**2)
+    assert s.stop_damping == pytest.approx(2 * 0.7 * math.sqrt(s.stop_stiffness * 0.034))
 
 
 def _one(tilt_deg: float, w_B=(0.0, 0.0, 0.0), w_P=(0.0, 0.0, 0.0), R_WP: np.ndarray | None = None) -> np.ndarray:
@@ -124,11 +143,11 @@ def _bounce() -> tuple[float, float, int, float]:
 
 def test_angular_momentum_is_conserved_while_quadrotors_bounce_on_their_stops():
     """The couple is internal: total angular momentum about the COM stays constant (measured drift
-    2.0e-14 N·m·s over 2 s; the bound is 1e-8). The bounce is real: the quadrotors hit their stops again
-    and again (in contact at 23 of the 400 samples, measured; peak couple 44 N·m)."""
+    7.2e-15 N·m·s over 2 s; the bound is 1e-8). The bounce is real: the quadrotors hit their stops again
+    and again (in contact at 13 of the 400 samples, measured; peak couple 92 N·m)."""
     L0, drift, contact, peak = _bounce()
     assert L0 > 0.1  # N·m·s: a real momentum to conserve (measured 0.305)
-    assert contact >= 12 and peak > 10.0, (contact, peak)
+    assert contact >= 6 and peak > 10.0, (contact, peak)
     assert drift < 1e-8, drift
 
 
@@ -137,5 +156,15 @@ def test_the_momentum_check_sees_a_missing_reaction(monkeypatch):
     total momentum by far more than 1e-8."""
     monkeypatch.setattr(JointStops, "_calc_platform", lambda self, context, output: output.SetFromVector(np.zeros(3)))
     _, drift, contact, _ = _bounce()
-    assert contact >= 12
-    assert drift > 1e-3, drift  # measured 0.41 N·m·s
+    assert contact >= 6
+    assert drift > 1e-3, drift  # measured 0.42 N·m·s
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", builtin_scenarios())
+def test_no_quadrotor_passes_its_cone_by_more_than_a_degree(scenario):
+    """Every built-in scenario, on the prototype with the stops on (the default): the stops hold. A run that
+    ends early (the prototype cannot survive a loss, README) is checked up to its end."""
+    r = cached_run("prototype", scenario)
+    assert r.summary["cone_overrun_max_deg"] <= 1.0, (r.summary["cone_overrun_max_deg"], r.message)
+    assert r.summary["physical"]

@@ -29,11 +29,14 @@ sub_aircraft_defaults:
   # = 3.18 N m; full yaw = 4 motors * 10 N * 0.016 m drag-to-thrust ratio = 0.64 N m.
   torque_scale: [3.18, 3.18, 0.64]  # N m per unit normalised torque, body x, y, z
   # The ball joint's stop (DESIGN.md section 8): a one-sided spring-damper couple past the cone.
-  # Chosen, not measured: stiff enough to hold PX4's full roll torque (3.18 N m) within 0.5 deg of
-  # the cone (k >= 3.18 / 0.0087 = 364), damped at zeta = 0.7 on the roll inertia (c = 2 zeta sqrt(k J)
-  # = 3.65); the spring's 153 rad/s is 0.30 rad per 1/512 s step, well inside RK3's stability region.
-  joint_stop_stiffness: 400.0       # N m/rad
-  joint_stop_damping: 3.65          # N m s/rad
+  # Chosen, not measured (the paper gives no joint data): stiff enough that impacts stay within 1 deg
+  # of the cone in every built-in scenario (measured with 400 N m/rad: up to 1.26 deg on sub-failure;
+  # 1000: 0.73 deg; 2000: 0.50 deg) and holds PX4's full roll torque (3.18 N m) at 0.09 deg past it;
+  # natural frequency sqrt(k / J_xx) = 343 rad/s, 0.67 rad per 1/512 s step, inside RK3's stability
+  # region (|z| < 1.73 on the imaginary axis). Damped at zeta = 0.7 on the roll inertia:
+  # c = 2 zeta sqrt(k J_xx) = 8.16.
+  joint_stop_stiffness: 2000.0      # N m/rad
+  joint_stop_damping: 8.16          # N m s/rad
 
 sub_aircraft:
   # Joint centres (= quadrotor COMs) 120 deg apart at r = 0.45 m in the platform plane.
