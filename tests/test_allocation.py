@@ -81,29 +81,29 @@ def test_lost_sub_aircraft_carries_nothing_and_the_rest_reallocate():
 
 
 @pytest.mark.slow
-def test_aggressive_manoeuvre_pinv_breaks_the_joints_bounded_does_not():
-    """aggressive-6d with joint stops: N⁺ asks for tilts past 55°, loses thrust at the stops and runs away;
-    the bounded allocator keeps every quadrotor inside its cone and thrust limits and keeps tracking."""
+def test_aggressive_manoeuvre_pinv_presses_the_stops_and_completes_bounded_never_touches_them():
+    """aggressive-6d: N⁺ asks for tilts past 55°. With the joint stops as physics (a couple on quadrotor and
+    platform, issue 13) it presses them and completes; the bounded allocator keeps every quadrotor inside its
+    cone and thrust limits, and tracks the position worse. (With the old stop model, the thrust direction
+    moved onto the cone and no reaction on the platform, N⁺ ran away at 21.4 s with 174° of tilt.)"""
     sc = load_scenario("aggressive-6d")
     pinv = run_simulation(ASM, sc, "tlc", allocator="pinv")
     bounded = run_simulation(ASM, sc, "tlc", allocator="bounded")
-    assert pinv.summary["cone_violation_samples"] > 1000
-    assert pinv.status is not ExitStatus.COMPLETE or tracking_errors(pinv.log)[0].max() > 2.0
+    assert pinv.status is ExitStatus.COMPLETE, pinv.message
+    assert pinv.summary["cone_violation_samples"] > 500  # samples x vehicles on a stop: measured 1738
+    assert pinv.summary["stop_contact_s"] > 1.0  # measured 2.08 s
+    assert 1.0 < pinv.summary["stop_torque_peak_Nm"] < 10.0  # measured 3.3 N·m
+    assert pinv.summary["cone_overrun_max_deg"] < 0.5 and pinv.summary["physical"]  # measured 0.037°
+    assert pinv.summary["thrust_saturation_samples"] == 0
+    e_p, e_R = tracking_errors(pinv.log)
+    assert np.sqrt(np.mean(e_p**2)) < 0.12 and e_R.max() < 7.0  # measured 0.056 m, 3.3°
     assert bounded.status is ExitStatus.COMPLETE, bounded.message
-    assert bounded.summary["cone_violation_samples"] == 0
+    assert bounded.summary["cone_violation_samples"] == 0 and bounded.summary["stop_contact_s"] == 0.0
     assert bounded.summary["thrust_saturation_samples"] == 0
-    # N⁺ asks for more than the 40 N a quadrotor has: count, per vehicle and sample, the logged commands outside
-    # the prototype's [1 N, 40 N] (no failure in this scenario, so every sample counts)
-    tcmd = pinv.log["thrust_command"]
-    outside = sum(1 for row in tcmd for T in row if T > 40.0 + 1e-9 or T < 1.0 - 1e-9)
-    assert outside > 300  # measured 1637 of 3 x 10972 samples (the run stops at 21.4 s)
-    assert pinv.summary["thrust_saturation_samples"] == outside
-    assert (
-        tcmd.max() > 45.0
-    )  # the commands themselves, not the clamped thrust (measured peak 223 N, late in the runaway)
     assert bounded.summary["max_tilt_deg"] < 55.0
-    e_p, e_R = tracking_errors(bounded.log)
-    assert np.sqrt(np.mean(e_p**2)) < 0.7 and e_R.max() < 1.5  # measured 0.346 m, 0.75 deg
+    e_pb, e_Rb = tracking_errors(bounded.log)
+    assert np.sqrt(np.mean(e_pb**2)) < 0.7 and e_Rb.max() < 1.5  # measured 0.346 m, 0.75 deg
+    assert np.sqrt(np.mean(e_pb**2)) > 3 * np.sqrt(np.mean(e_p**2))  # the bounded allocator tracks worse here
     assert bounded.allocation_fallbacks == 0
 
 
@@ -140,7 +140,7 @@ def tetra_failure_runs():
     with and without reallocation."""
     asm = load_assembly(str(ASSEMBLIES / "tetra4.yaml"))
     runs = {}
-    for alloc, realloc in (("bounded", True), ("bounded", False), ("pinv", True)):
+    for alloc, realloc in (("bounded", True), ("bounded", False), ("pinv", True), ("pinv", False)):
         sc = load_scenario({"base": "sub-failure", "reallocate": realloc})
         runs[alloc, realloc] = run_simulation(asm, sc, "tlc", allocator=alloc)
     return runs
@@ -162,27 +162,47 @@ def test_losing_one_of_four_bounded_reallocation_recovers(tetra_failure_runs):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("case", [("bounded", False), ("pinv", True)], ids=["bounded-no-reallocation", "pinv"])
-def test_losing_one_of_four_without_bounded_reallocation_runs_away(tetra_failure_runs, case):
-    """Without reallocation the allocator keeps asking the dead vehicle for a quarter of the wrench; the
-    pseudo-inverse reallocates but asks the others to tilt past their joint stops. Both run away
-    (measured: stopped at 6.0 s and 6.7 s by the 6 m position envelope), against 0.89 m at most above."""
+def test_losing_one_of_four_pinv_reallocation_recovers_on_its_stops(tetra_failure_runs):
+    """With the stops as physics N⁺ recovers too, with smaller errors than the bounded allocator and more time
+    on the stops (measured: after the loss 0.48 m and 24.4 deg at most, from 12 s 0.027 m and 0.042 deg; 1.52 s
+    on the stops, peak couple 45 N·m, 0.50 deg past the cone). With the old stop model it ran away at 6.7 s."""
+    r = tetra_failure_runs["pinv", True]
+    assert r.status is ExitStatus.COMPLETE, r.message
+    t = r.log["t"]
+    e_p, e_R = tracking_errors(r.log)
+    after, late = t >= 4.0, t >= 12.0
+    assert e_p[after].max() < 1.0 and e_R[after].max() < 35.0
+    assert e_p[late].max() < 0.06 and e_R[late].max() < 0.1
+    assert r.summary["stop_contact_s"] > 0.5 and r.summary["physical"]
+    assert e_p[after].max() < tetra_failure_runs["bounded", True].summary["pos_max_m"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "case", [("bounded", False), ("pinv", False)], ids=["bounded-no-reallocation", "pinv-no-reallocation"]
+)
+def test_losing_one_of_four_without_reallocation_falls(tetra_failure_runs, case):
+    """Without reallocation the allocator keeps asking the dead vehicle for a quarter of the wrench: the
+    platform rolls over and hits the floor (measured: CRASHED at 5.28 s and 5.44 s, 3.1 m/s), against 0.9 m
+    at most with reallocation."""
     r = tetra_failure_runs[case]
-    assert r.status is ExitStatus.POSITION_RUNAWAY, r.message
-    assert r.sim_time < 8.0
-    assert np.isfinite(r.log["p0"]).all()
+    assert r.status is ExitStatus.CRASHED, r.message
+    assert 4.5 < r.sim_time < 7.0
+    assert np.isfinite(r.log["p0"]).all() and r.log["p0"][:, 2].min() > 0.0
 
 
 @pytest.mark.slow
 def test_three_losing_one_cannot_hover_and_stops_with_a_reason():
     """prototype loses node 3: rank(N) = 5 and the safe mode latches at 4.1 s. No allocation can hold it: the
     torque about the line through the two remaining joints is h·F·n (h = 0.225 m from the COM), and every thrust
-    inside a 55 deg cone has F·n >= |F| cos 55 deg > 0, so the rate about that line only grows while any thrust
-    is on (the paper's Remark 8: n = 3 tolerates no failure). The run stops with a named status, no NaN."""
+    inside a 55 deg cone has F·n >= |F| cos 55 deg > 0, so the rate about that line grows while any thrust is on
+    (the paper's Remark 8: n = 3 tolerates no failure). The stops' couples (internal torques) make it jerk at
+    each impact, so it grows at almost every sample rather than every one. The platform rolls over and the run
+    ends CRASHED on the floor, a named status, no NaN."""
     r = run_simulation(ASM, load_scenario("sub-failure"), "tlc")
     safe = r.ava.diagram.GetSubsystemByName("safe_mode")
     assert 4.1 <= safe.engaged_at <= 4.1 + ASM.tlc.period + 1e-9  # failure at 4 s + 0.1 s detection
-    assert r.status is ExitStatus.ANGULAR_RATE_RUNAWAY, r.message
+    assert r.status is ExitStatus.CRASHED, r.message  # measured at 4.91 s, 6.9 m/s
     assert 4.5 < r.sim_time < 6.0 and np.isfinite(r.log["w0"]).all()
     keep = [i for i, s in enumerate(ASM.subs) if s.node_id != 3]
     a = ASM.l_P[keep[1]] - ASM.l_P[keep[0]]
@@ -192,12 +212,8 @@ def test_three_losing_one_cannot_hover_and_stops_with_a_reason():
     w_a = r.log["w0"] @ a
     after = r.log["t"] >= 4.0
     dw = np.diff(w_a[after]) * np.sign(w_a[-1])
-    assert np.all(dw > 0.0)  # one-sided: it never slows
-    # and at least as fast as the analytic bound: I_a dw/dt >= h · sum(T) · cos 55 deg
-    I_a = a @ ASM.M_t @ a
-    T_sum = r.log["thrust"][after][:-1].sum(axis=1)
-    dt = np.diff(r.log["t"][after])
-    assert np.all(dw / dt >= 0.9 * h * T_sum * np.cos(np.radians(55.0)) / I_a)
+    assert np.mean(dw > 0.0) > 0.95  # it grows at almost every sample: measured 98.9 % (the rest: stop impacts)
+    assert abs(w_a[-1]) > 5.0  # rad/s about that line when it hits the floor: measured 9.2
     # the safe mode's reference (SafeModeReference): from the first TLC tick after detection at 4.1 s (the tick
     # 525/128 = 4.1015625 s) it holds the measured x, y and heading of that instant, descends at 0.3 m/s from
     # the measured height, level, at rest otherwise

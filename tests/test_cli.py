@@ -201,9 +201,9 @@ def sim_runs(tmp_path_factory) -> dict[str, tuple[subprocess.CompletedProcess, P
     """Three 1 s hover runs: the TLC with N+ on a prototype whose joint cones are only 6 deg (with an HTML
     recording), the same with ``--allocator bounded``, and the MPC on the prototype; each with its log.
 
-    The 6 deg cone binds: from the hover's initial error (0.245 m, 10.7 deg) N+ tilts the quadrotors up to
-    7.8 deg. Neither N+ nor the simulated plant (no joint stops in hover) reads the cone, so the first run is
-    the prototype's TLC hover exactly (same summary, checked by hand once)."""
+    The 6 deg cone binds: from the hover's initial error (0.245 m, 10.7 deg) N+ would tilt the quadrotors up
+    to 7.8 deg (the prototype's hover); N+ does not read the cone, so its quadrotors press their stops (the
+    plant's joint stops, on by default)."""
     d = tmp_path_factory.mktemp("sim_runs")
     cone6 = _write(d, "cone6.yaml", CONE6)
     args = {
@@ -257,23 +257,25 @@ def test_sim_controller_mpc_flies_the_mpc(sim_runs):
 
 @pytest.mark.slow
 def test_sim_allocator_bounded_keeps_the_quadrotors_in_their_cones(sim_runs):
-    """With 6 deg cones N+ tilts past them (217 samples x sub-aircraft over 6 deg, up to 7.8 deg); the bounded
-    allocator (cones narrowed by its 2 deg margin, to 4 deg) keeps every tilt under 6 deg (measured max 3.8),
-    and pays for it in the horizontal correction (final error 0.234 m against N+'s 0.069 m)."""
+    """With 6 deg cones N+ asks for tilts past them and its quadrotors press their stops (86 samples x
+    sub-aircraft on a stop, at most 0.043 deg past it, peak couple 2.3 N·m); the bounded allocator (cones
+    narrowed by its 2 deg margin, to 4 deg) keeps every tilt under 6 deg (measured max 3.8), and pays for it in
+    the horizontal correction (final error 0.234 m against N+'s 0.071 m)."""
     (pinv, pinv_log), (bnd, bnd_log) = sim_runs["pinv"], sim_runs["bounded"]
     assert "prototype-cone6 / hover / tlc: completed 1.00 s" in bnd.stdout
     sp, sb = _summary(pinv.stdout), _summary(bnd.stdout)
     lp, lb = load_log(pinv_log).arrays, load_log(bnd_log).arrays
     cone = np.radians(6.0)
-    # N+: the count printed is the count in its log, and it is large
-    assert sp["joint-cone violations (samples)"][0] == np.sum(lp["tilt"] > cone) > 100  # measured 217
-    assert 6.5 < sp["max tilt from platform normal (deg)"][0] < 9.0  # measured 7.8 deg
+    # N+: the count printed is the count in its log, and it is large; the stops hold it at the cone
+    assert sp["joint-cone violations (samples)"][0] == np.sum(lp["tilt"] > cone) > 40  # measured 86
+    assert 6.0 < sp["max tilt from platform normal (deg)"][0] < 6.5  # measured 6.043 deg
+    assert np.abs(lp["stop_torque"]).max() > 1.0  # N·m: the stop pushed back (measured peak 2.3)
     # bounded: none, and the tilt is used up to near the narrowed cone
     assert sb["joint-cone violations (samples)"][0] == 0
     assert np.degrees(lb["tilt"].max()) < 6.0
     assert 2.0 < sb["max tilt from platform normal (deg)"][0] < 5.0  # measured 3.8 deg
     assert np.all((lb["thrust_command"] >= 1.0) & (lb["thrust_command"] <= 40.0))
-    assert sb["final error (m, deg)"][0] > 2 * sp["final error (m, deg)"][0]  # measured 0.234 vs 0.069 m
+    assert sb["final error (m, deg)"][0] > 2 * sp["final error (m, deg)"][0]  # measured 0.234 vs 0.071 m
 
 
 @pytest.mark.slow
@@ -430,7 +432,8 @@ def test_help_lists_every_subcommand_and_the_exit_codes(ava):
     listed = tuple(re.findall(r"^ {4}([a-z]+) {2,}\S", proc.stdout, re.M))  # the COMMAND table's rows
     assert listed == SUBCOMMANDS, proc.stdout
     text = " ".join(proc.stdout.split())  # argparse wraps the epilog
-    assert "exit codes: 0 done; 2 bad input" in text and "3 a run diverged or left its envelope" in text
+    assert "exit codes: 0 done; 2 bad input" in text and "3 a run diverged, left its envelope" in text
+    assert "reached the floor, LANDED or CRASHED" in text
 
 
 @pytest.mark.parametrize(

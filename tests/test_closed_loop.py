@@ -39,9 +39,6 @@ def rms(x: np.ndarray) -> float:
         # 179 deg yaw error, ~1 m position error: attitude < 1 deg within 12 s (measured 8.45 s),
         # position < 2 cm within 12 s (measured 8.67 s)
         ("large-attitude-error", 12.0, 12.0),
-        # 179 deg roll error (upside down): the platform falls while it turns over, so position takes longer
-        # (measured 10.32 s and 15.79 s)
-        ("large-attitude-error-roll", 12.0, 20.0),
     ],
 )
 def test_figure5_converges_from_179_degrees(scenario, t_att, t_pos):
@@ -65,8 +62,27 @@ def test_figure5_converges_from_179_degrees(scenario, t_att, t_pos):
     # and converged: from 15 s the errors are small (measured yaw 0.00083 m / 0.00032 deg, roll 0.030 m /
     # 0.0073 deg)
     e_p15, e_R15 = errors_after(r, 15.0)
-    p_bound, R_bound = {"large-attitude-error": (0.0017, 0.00065), "large-attitude-error-roll": (0.06, 0.015)}[scenario]
+    p_bound, R_bound = {"large-attitude-error": (0.0017, 0.00065)}[scenario]
     assert e_p15.max() < p_bound and e_R15.max() < R_bound
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("axis", "inside", "outside"), [("roll", 57.0, 69.0), ("pitch", 56.0, 68.0)])
+def test_the_recovery_basin_with_stops_on_ends_near_62_degrees(axis, inside, outside):
+    """Remark 5's basin is almost all of SO(3) for the TLC alone; on the prototype with its 55° joint stops and
+    the floor 1 m below, an initial roll or pitch error recovers only up to a measured edge (``python
+    benchmarks/basin.py``, ``ava_app.basin``: roll 62.9° recovers and 63.6° crashes, pitch 61.5° / 62.2°).
+    Here 6° inside the edge recovers and 6° outside it ends CRASHED on the floor; 179° roll (``large-attitude-error-roll``: the
+    platform upside down, its quadrotors' thrust pointing down within 55° of its normal) crashes at once."""
+    from ava_app.basin import trial
+
+    ok, r = trial(axis, inside)
+    assert ok, r.message
+    assert r.summary["physical"]
+    ok, r = trial(axis, outside)
+    assert not ok and r.status is ExitStatus.CRASHED, r.message
+    upside_down = cached_run("prototype", "large-attitude-error-roll", 25.0)
+    assert upside_down.status is ExitStatus.CRASHED and upside_down.sim_time < 0.5  # measured 0.24 s
 
 
 # --------------------------------------------------------------------- Figures 9-10
