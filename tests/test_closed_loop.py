@@ -72,8 +72,9 @@ def test_the_recovery_basin_with_stops_on_ends_near_62_degrees(axis, inside, out
     """Remark 5's basin is almost all of SO(3) for the TLC alone; on the prototype with its 55° joint stops and
     the floor 1 m below, an initial roll or pitch error recovers only up to a measured edge (``python
     benchmarks/basin.py``, ``ava_app.basin``: roll 62.9° recovers and 63.6° crashes, pitch 61.5° / 62.2°).
-    Here 6° inside the edge recovers and 6° outside it ends CRASHED on the floor; 179° roll (``large-attitude-error-roll``: the
-    platform upside down, its quadrotors' thrust pointing down within 55° of its normal) crashes at once."""
+    Here 6° inside the edge recovers and 6° outside it ends CRASHED on the floor; 179° roll
+    (``large-attitude-error-roll``: the platform upside down, its quadrotors' thrust pointing down within 55°
+    of its normal) crashes at once."""
     from ava_app.basin import trial
 
     ok, r = trial(axis, inside)
