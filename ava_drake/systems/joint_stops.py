@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from ..params import Assembly
-from ..rotations import quat_to_rotmat, quat_to_rotmat_batch, quat_z_axes
+from ..rotations import quat_to_rotmat, quat_to_rotmat_batch
 from ..state import PAYLOAD_STATE_SIZE, SUB_STATE_SIZE
 
 
@@ -88,29 +88,43 @@ class JointStops(LeafSystem):
         self._cone = np.array([s.cone_half_angle for s in assembly.subs])
         self._k = np.array([s.stop_stiffness for s in assembly.subs])
         self._c = np.array([s.stop_damping for s in assembly.subs])
-        self._cos_cone = np.cos(self._cone)
+        self._cos_cone_f = tuple(np.cos(self._cone).tolist())
+        self._zeros = np.zeros((n, 3))
+        self._zeros.flags.writeable = False
         self._x_port = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
         self._subs_port = self.DeclareVectorInputPort("sub_states", SUB_STATE_SIZE * n)
         self._memo: tuple[bytes, np.ndarray] | None = None
-        self.DeclareVectorOutputPort("stop_torque", 3 * n, self._calc_subs)
-        self.DeclareVectorOutputPort("platform_stop_torque", 3, self._calc_platform)
+        inputs = {self._x_port.ticket(), self._subs_port.ticket()}
+        self.DeclareVectorOutputPort("stop_torque", 3 * n, self._calc_subs, prerequisites_of_calc=inputs)
+        self.DeclareVectorOutputPort("platform_stop_torque", 3, self._calc_platform, prerequisites_of_calc=inputs)
 
     def couples(self, x: np.ndarray, subs: np.ndarray) -> np.ndarray:
         """[n, 3] N·m, world: the couple on each quadrotor for ``payload_state`` x and ``sub_states`` subs."""
+        if self._inside(x, subs):  # the common case, in scalar code: every thrust axis inside its cone
+            return self._zeros
         key = x.tobytes() + subs.tobytes()
         if self._memo is not None and self._memo[0] == key:
             return self._memo[1]
         s = subs.reshape(self._n, SUB_STATE_SIZE)
-        q0 = x[3:7]
-        # fast exit: every thrust axis inside its cone (z_i · n >= cos cone), from the quaternions alone
-        R_WP = quat_to_rotmat(q0)
-        if np.all(quat_z_axes(s[:, 0:4]) @ R_WP[:, 2] >= self._cos_cone):
-            out = np.zeros((self._n, 3))
-        else:
-            R_WB = quat_to_rotmat_batch(s[:, 0:4])
-            out = stop_couples(R_WP, x[10:13], R_WB, s[:, 4:7], self._cone, self._k, self._c)
+        R_WP = quat_to_rotmat(x[3:7])
+        R_WB = quat_to_rotmat_batch(s[:, 0:4])
+        out = stop_couples(R_WP, x[10:13], R_WB, s[:, 4:7], self._cone, self._k, self._c)
         self._memo = (key, out)
         return out
+
+    def _inside(self, x: np.ndarray, subs: np.ndarray) -> bool:
+        """Whether z_i · n >= cos(cone_i) for every quadrotor (scalar code, the hot path)."""
+        w, a, b, c = x[3:7].tolist()
+        s0 = 2.0 / (w * w + a * a + b * b + c * c)
+        n0, n1, n2 = s0 * (a * c + w * b), s0 * (b * c - w * a), 1.0 - s0 * (a * a + b * b)
+        q = subs.tolist()
+        for i, cos_cone in enumerate(self._cos_cone_f):
+            w, a, b, c = q[7 * i : 7 * i + 4]
+            si = 2.0 / (w * w + a * a + b * b + c * c)
+            z0, z1, z2 = si * (a * c + w * b), si * (b * c - w * a), 1.0 - si * (a * a + b * b)
+            if z0 * n0 + z1 * n1 + z2 * n2 < cos_cone:
+                return False
+        return True
 
     def _calc_subs(self, context, output):
         x = self._x_port.Eval(context)
@@ -118,5 +132,8 @@ class JointStops(LeafSystem):
 
     def _calc_platform(self, context, output):
         x = self._x_port.Eval(context)
-        tau_W = -self.couples(x, self._subs_port.Eval(context)).sum(axis=0)
-        output.SetFromVector(quat_to_rotmat(x[3:7]).T @ tau_W)
+        tau = self.couples(x, self._subs_port.Eval(context))
+        if tau is self._zeros:
+            output.SetFromVector(self._zeros[0])
+            return
+        output.SetFromVector(quat_to_rotmat(x[3:7]).T @ -tau.sum(axis=0))
