@@ -21,6 +21,7 @@ import numpy as np
 
 from .config_io import Reader, deep_merge, parse_period, resolve_config
 from .errors import AssemblyError
+from .limits import control_margin
 from .rotations import hat as _hat
 
 __all__ = [
@@ -348,4 +349,35 @@ def _build(data: dict, source: str) -> Assembly:
             f"{source}: field 'sub_aircraft[*].position' gives rank(N) = {rank} < 6 with n = {asm.n}: the assembly "
             "is not fully actuated; it needs at least 3 sub-aircraft whose joint centres are not collinear"
         )
+    _require_hover_margin(asm, source)
     return asm
+
+
+HOVER_THRUST_RATIO = 1.1  # the sub-aircraft's summed thrust limits must exceed the weight by 10 %
+_HOVER_MARGINS: dict[bytes, float] = {}
+
+
+def _require_hover_margin(asm: Assembly, source: str) -> None:
+    """Refuse an assembly that cannot hover with margin: its summed thrust limits below 1.1 × its weight, or the
+    hover wrench out of reach of thrusts inside every limit and cone (a negative control margin at hover)."""
+    weight = asm.m_t * asm.gravity
+    total = float(asm.thrust_max.sum())
+    if total < HOVER_THRUST_RATIO * weight:
+        raise AssemblyError(
+            f"{source}: field 'sub_aircraft[*].thrust_max' sums to {total:.1f} N, below {HOVER_THRUST_RATIO:g} x the "
+            f"weight {weight:.1f} N (m_t = {asm.m_t:.2f} kg): the assembly cannot hover with margin; give stronger "
+            "sub-aircraft or a lighter payload"
+        )
+    key = np.concatenate(
+        [asm.N.ravel(), asm.thrust_min, asm.thrust_max, [s.cone_half_angle for s in asm.subs], [asm.m_t, asm.gravity]]
+    ).tobytes()
+    if key not in _HOVER_MARGINS:  # 12 linear programs (about 25 ms): once per distinct geometry and limits
+        _HOVER_MARGINS[key] = float(np.min(control_margin(asm)))
+    margin = _HOVER_MARGINS[key]
+    if margin < 0.0:
+        where = "unreachable" if not math.isfinite(margin) else f"{margin:.3f}"
+        raise AssemblyError(
+            f"{source}: the hover wrench is out of reach of thrusts inside every limit and joint cone (control "
+            f"margin at hover {where}; ava_drake.limits.control_margin): the assembly cannot hover; move the joints "
+            "so that the COM lies inside them, or widen the cones"
+        )

@@ -168,3 +168,21 @@ def test_no_quadrotor_passes_its_cone_by_more_than_a_degree(scenario):
     r = cached_run("prototype", scenario)
     assert r.summary["cone_overrun_max_deg"] <= 1.0, (r.summary["cone_overrun_max_deg"], r.message)
     assert r.summary["physical"]
+
+
+def test_an_assembly_that_cannot_hover_with_margin_is_refused_with_its_numbers():
+    """5 N motors (20 N a quadrotor, 60 N for 61.2 N of weight), or joints that leave the COM outside them."""
+    from ava_drake.errors import AssemblyError
+
+    weak = {"base": "prototype", "sub_aircraft_defaults": {"thrust_max": 20.0}}
+    with pytest.raises(AssemblyError, match=r"sums to 60\.0 N, below 1\.1 x the weight 61\.2 N \(m_t = 6\.24 kg\)"):
+        load_assembly(weak)
+    lopsided = {"base": "prototype", "sub_aircraft": [
+        {"name": "a", "node_id": 1, "position": [0.45, 0.0, 0.0]},
+        {"name": "b", "node_id": 2, "position": [0.3, 0.2, 0.0]},
+        {"name": "c", "node_id": 3, "position": [0.3, -0.2, 0.0]},
+    ]}  # fmt: skip
+    with pytest.raises(AssemblyError, match=r"hover wrench is out of reach .*\(control margin at hover unreachable"):
+        load_assembly(lopsided)
+    # 24 N quadrotors (72 N for 61.2 N) still hover with margin: the MPC tests' weak assembly
+    assert load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_max": 24.0}}).n == 3
