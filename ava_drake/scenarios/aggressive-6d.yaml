@@ -16,4 +16,4 @@ reference:
     period: [6.0, 9.0, 11.0]    # s
   ramp_time: 4.0                # s
 plant:
-  joint_stops: true             # the 55 deg ball joints stop the quadrotors (a tilt command past them is lost)
+  joint_stops: true             # the default: the 55 deg ball joints stop the quadrotors (a couple on quadrotor and platform)

@@ -15,7 +15,7 @@ initial:
 failures:
   - {node: 3, time: 4.0, detection_delay: 0.1}  # node ID, s, s
 plant:
-  joint_stops: true             # the ball joints stop the quadrotors at their cones (a lost vehicle hangs at its stop)
+  joint_stops: true             # the default: the ball joints stop the quadrotors at their cones (a lost vehicle hangs at its stop)
 reallocate: true
 envelope:
   max_position_error: 6.0       # m
