@@ -268,7 +268,7 @@ def test_sim_allocator_bounded_keeps_the_quadrotors_in_their_cones(sim_runs):
     cone = np.radians(6.0)
     # N+: the count printed is the count in its log, and it is large; the stops hold it at the cone
     assert sp["joint-cone violations (samples)"][0] == np.sum(lp["tilt"] > cone) > 40  # measured 86
-    assert 6.0 < sp["max tilt from platform normal (deg)"][0] < 6.5  # measured 6.043 deg
+    assert 6.0 < np.degrees(lp["tilt"].max()) < 6.5  # measured 6.043 deg (printed as 6.0)
     assert np.abs(lp["stop_torque"]).max() > 1.0  # N·m: the stop pushed back (measured peak 2.3)
     # bounded: none, and the tilt is used up to near the narrowed cone
     assert sb["joint-cone violations (samples)"][0] == 0

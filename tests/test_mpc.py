@@ -512,7 +512,8 @@ def test_mpc_is_competent_on_the_nominal_model(scenario, duration):
     # and the counter counts: with the limits moved to the run's own quartiles, about half the samples are out,
     # and the count must equal the one made here, sample by sample and sub-aircraft by sub-aircraft
     lo, hi = np.percentile(T_cmd, [25.0, 75.0])
-    tight = load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_min": lo, "thrust_max": hi}})
+    # (built with dataclasses.replace: limits this tight could not hover with margin, so load_assembly refuses them)
+    tight = replace(ASM, subs=tuple(replace(s, thrust_min=float(lo), thrust_max=float(hi)) for s in ASM.subs))
     out = sum(1 for row in T_cmd for T in row if T < lo or T > hi)
     assert out > 0.4 * T_cmd.size  # measured 11507 (hover), half of the samples x sub-aircraft
     assert summarize_run(mpc.log, tight)["thrust_saturation_samples"] == out
