@@ -21,6 +21,7 @@ import numpy as np
 
 from .config_io import Reader, deep_merge, parse_period, resolve_config
 from .errors import AssemblyError
+from .limits import control_margin
 from .rotations import hat as _hat
 
 __all__ = [
@@ -42,6 +43,9 @@ def builtin_assemblies() -> list[str]:
     return sorted(p.stem for p in ASSEMBLY_DIR.glob("*.yaml"))
 
 
+STOP_FREQUENCY = 343.0  # rad/s, a joint stop's default sqrt(k / J_xx): 0.67 rad per 1/512 s step
+
+
 @dataclass(frozen=True)
 class SubAircraft:
     """One sub-aircraft (quadrotor) and its joint."""
@@ -56,6 +60,8 @@ class SubAircraft:
     cone_half_angle: float  # rad, joint range from the platform normal
     heading: float  # rad, yaw of this quadrotor relative to the payload's heading (Remark 4)
     torque_scale: np.ndarray  # N·m per unit of PX4's normalised torque, body axes
+    stop_stiffness: float  # N·m/rad, the joint stop's spring (ava_drake.systems.joint_stops)
+    stop_damping: float  # N·m·s/rad, the joint stop's damper
 
 
 @dataclass(frozen=True)
@@ -206,6 +212,8 @@ class Assembly:
             "thrust_min": self.thrust_min.tolist(),
             "thrust_max": self.thrust_max.tolist(),
             "cone_half_angle_deg": [math.degrees(s.cone_half_angle) for s in self.subs],
+            "joint_stop_stiffness": [s.stop_stiffness for s in self.subs],
+            "joint_stop_damping": [s.stop_damping for s in self.subs],
             "node_ids": [s.node_id for s in self.subs],
             "sub_names": [s.name for s in self.subs],
         }
@@ -263,11 +271,28 @@ def _build(data: dict, source: str) -> Assembly:
         tscale = s.array("torque_scale", (3,), unit="N m per unit normalised torque")
         if np.any(tscale <= 0):
             raise s.err("torque_scale", tscale.tolist(), "every entry must be > 0 (N m)")
+        # unless the file says otherwise: the prototype's stop frequency, sqrt(k / J_xx) = 343 rad/s (see
+        # assemblies/prototype.yaml), damped at ζ = 0.7 on the quadrotor's roll inertia
+        k_default = float(inertia[0, 0]) * STOP_FREQUENCY**2
+        k_stop = s.number("joint_stop_stiffness", k_default, positive=True, unit="N m/rad")
+        c_default = 2.0 * 0.7 * math.sqrt(k_stop * float(inertia[0, 0]))
+        c_stop = s.number("joint_stop_damping", c_default, nonneg=True, unit="N m s/rad")
         s.finish()
         subs.append(
             SubAircraft(
-                sub_name, node_id, h, mass, inertia, tmin, tmax, math.radians(cone), math.radians(heading), tscale
-            )
+                sub_name,
+                node_id,
+                h,
+                mass,
+                inertia,
+                tmin,
+                tmax,
+                math.radians(cone),
+                math.radians(heading),
+                tscale,
+                k_stop,
+                c_stop,
+            )  # fmt: skip
         )
     ids = [s.node_id for s in subs]
     if len(set(ids)) != len(ids):
@@ -324,4 +349,35 @@ def _build(data: dict, source: str) -> Assembly:
             f"{source}: field 'sub_aircraft[*].position' gives rank(N) = {rank} < 6 with n = {asm.n}: the assembly "
             "is not fully actuated; it needs at least 3 sub-aircraft whose joint centres are not collinear"
         )
+    _require_hover_margin(asm, source)
     return asm
+
+
+HOVER_THRUST_RATIO = 1.1  # the sub-aircraft's summed thrust limits must exceed the weight by 10 %
+_HOVER_MARGINS: dict[bytes, float] = {}
+
+
+def _require_hover_margin(asm: Assembly, source: str) -> None:
+    """Refuse an assembly that cannot hover with margin: its summed thrust limits below 1.1 × its weight, or the
+    hover wrench out of reach of thrusts inside every limit and cone (a negative control margin at hover)."""
+    weight = asm.m_t * asm.gravity
+    total = float(asm.thrust_max.sum())
+    if total < HOVER_THRUST_RATIO * weight:
+        raise AssemblyError(
+            f"{source}: field 'sub_aircraft[*].thrust_max' sums to {total:.1f} N, below {HOVER_THRUST_RATIO:g} x the "
+            f"weight {weight:.1f} N (m_t = {asm.m_t:.2f} kg): the assembly cannot hover with margin; give stronger "
+            "sub-aircraft or a lighter payload"
+        )
+    key = np.concatenate(
+        [asm.N.ravel(), asm.thrust_min, asm.thrust_max, [s.cone_half_angle for s in asm.subs], [asm.m_t, asm.gravity]]
+    ).tobytes()
+    if key not in _HOVER_MARGINS:  # 12 linear programs (about 25 ms): once per distinct geometry and limits
+        _HOVER_MARGINS[key] = float(np.min(control_margin(asm)))
+    margin = _HOVER_MARGINS[key]
+    if margin < 0.0:
+        where = "unreachable" if not math.isfinite(margin) else f"{margin:.3f}"
+        raise AssemblyError(
+            f"{source}: the hover wrench is out of reach of thrusts inside every limit and joint cone (control "
+            f"margin at hover {where}; ava_drake.limits.control_margin): the assembly cannot hover; move the joints "
+            "so that the COM lies inside them, or widen the cones"
+        )

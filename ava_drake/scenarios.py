@@ -50,6 +50,11 @@ class Envelope:
     max_position_error: float = 10.0  # m
     max_angular_rate: float = 20.0  # rad/s, payload
     max_sub_rate: float = 60.0  # rad/s, any sub-aircraft
+    ground_height: float = 0.0  # m, world z of the floor: the AVA COM reaching it ends the run
+    # m/s: a vertical speed at the floor up to this is a landing, above it a crash. Chosen (not measured):
+    # above PX4's MPC_LAND_SPEED (0.7 m/s, its default landing descent) so that a PX4-style landing
+    # counts as one; a landing gear of this class is not rated in the paper.
+    max_landing_speed: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -65,7 +70,7 @@ class Scenario:
     added_mass: float = 0.0  # kg, on the platform, unknown to the controller
     added_mass_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, F2
     added_inertia: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # kg·m², about its own COM
-    joint_stops: bool = False  # the plant's ball joints stop at their cone (see PayloadDynamics)
+    joint_stops: bool = True  # the ball joints stop at their cone: a couple on quadrotor and platform (JointStops)
     model_mass_scale: float = 1.0  # controller's belief of payload mass / truth
     model_inertia_scale: float = 1.0  # controller's belief of payload inertia / truth
     model_com_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, controller's COM error, F2
@@ -153,7 +158,7 @@ def load_scenario(spec: str | Path | dict = "hover") -> Scenario:
     added = pl.number("added_mass", 0.0, nonneg=True, unit="kg")
     added_off = pl.array("added_mass_offset", (3,), [0, 0, 0], unit="m")
     added_I = pl.inertia("added_inertia") if pl.has("added_inertia") else np.zeros((3, 3))
-    stops = pl.raw("joint_stops", False)
+    stops = pl.raw("joint_stops", True)
     if not isinstance(stops, bool):
         raise pl.err("joint_stops", stops, "must be true or false")
     pl.finish()
@@ -204,8 +209,15 @@ def load_scenario(spec: str | Path | dict = "hover") -> Scenario:
         max_position_error=e.number("max_position_error", 10.0, positive=True, unit="m"),
         max_angular_rate=e.number("max_angular_rate", 20.0, positive=True, unit="rad/s"),
         max_sub_rate=e.number("max_sub_rate", 60.0, positive=True, unit="rad/s"),
+        ground_height=e.number("ground_height", 0.0, unit="m"),
+        max_landing_speed=e.number("max_landing_speed", 1.0, nonneg=True, unit="m/s"),
     )
     e.finish()
+    if p0[2] <= env.ground_height:
+        raise ScenarioError(
+            f"{source}: field 'initial.position' = {p0.tolist()}: the AVA starts at or below the floor "
+            f"(envelope.ground_height = {env.ground_height:g} m); start above it or lower the floor"
+        )
     r.finish()
     return Scenario(
         name=name,
