@@ -146,18 +146,25 @@ def tetra_failure_runs():
     return runs
 
 
-@pytest.mark.slow
-def test_losing_one_of_four_bounded_reallocation_recovers(tetra_failure_runs):
-    """Measured: largest errors after the loss 0.89 m and 19.4 deg, then at most 0.053 m and 0.053 deg after 12 s."""
-    r = tetra_failure_runs["bounded", True]
-    assert r.status is ExitStatus.COMPLETE, r.message
+def _after_the_loss(r) -> tuple[float, float, float, float]:  # noqa: ANN001
+    """Largest position (m) and attitude (deg) errors from the loss at 4 s, and from 12 s."""
     t = r.log["t"]
     e_p, e_R = tracking_errors(r.log)
     after, late = t >= 4.0, t >= 12.0
-    assert e_p[after].max() < 1.2 and e_R[after].max() < 25.0
-    assert e_p[late].max() < 0.1 and e_R[late].max() < 0.2
+    return e_p[after].max(), e_R[after].max(), e_p[late].max(), e_R[late].max()
+
+
+@pytest.mark.slow
+def test_losing_one_of_four_bounded_reallocation_recovers(tetra_failure_runs):
+    """Measured: largest errors after the loss 0.90 m and 19.3 deg, then at most 0.052 m and 0.050 deg from 12 s;
+    0.02 s on the stops."""
+    r = tetra_failure_runs["bounded", True]
+    assert r.status is ExitStatus.COMPLETE, r.message
+    p_after, R_after, p_late, R_late = _after_the_loss(r)
+    assert p_after < 1.2 and R_after < 25.0
+    assert p_late < 0.1 and R_late < 0.2
     assert r.summary["thrust_saturation_samples"] == 0  # the dead vehicle's zero command is not counted
-    assert r.summary["max_tilt_deg"] < 60.0  # PX4 overshoots the 53 deg allocation (measured 58.4)
+    assert r.summary["max_tilt_deg"] < 56.0  # the stops hold PX4's overshoot of the 53 deg allocation (55.1)
     assert r.allocation_fallbacks == 0
 
 
@@ -168,13 +175,11 @@ def test_losing_one_of_four_pinv_reallocation_recovers_on_its_stops(tetra_failur
     on the stops, peak couple 45 N·m, 0.50 deg past the cone). With the old stop model it ran away at 6.7 s."""
     r = tetra_failure_runs["pinv", True]
     assert r.status is ExitStatus.COMPLETE, r.message
-    t = r.log["t"]
-    e_p, e_R = tracking_errors(r.log)
-    after, late = t >= 4.0, t >= 12.0
-    assert e_p[after].max() < 1.0 and e_R[after].max() < 35.0
-    assert e_p[late].max() < 0.06 and e_R[late].max() < 0.1
+    p_after, R_after, p_late, R_late = _after_the_loss(r)
+    assert p_after < 1.0 and R_after < 35.0
+    assert p_late < 0.06 and R_late < 0.1
     assert r.summary["stop_contact_s"] > 0.5 and r.summary["physical"]
-    assert e_p[after].max() < tetra_failure_runs["bounded", True].summary["pos_max_m"]
+    assert p_after < _after_the_loss(tetra_failure_runs["bounded", True])[0]
 
 
 @pytest.mark.slow

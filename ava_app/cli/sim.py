@@ -48,6 +48,15 @@ def _fmt_summary(s: dict) -> str:
         ("final error (m, deg)", f"{s['pos_final_m']:.4f}, {s['att_final_deg']:.3f}"),
         ("max tilt from platform normal (deg)", f"{s['max_tilt_deg']:.1f}"),
         ("joint-cone violations (samples)", f"{s.get('cone_violation_samples', 0)}"),
+        (
+            "on the joint stops (s), peak couple (N m)",
+            f"{s.get('stop_contact_s', 0.0):.2f}, {s.get('stop_torque_peak_Nm', 0.0):.2f}",
+        ),
+        (
+            "past the cone at most (deg)",
+            f"{s.get('cone_overrun_max_deg', 0.0):.3f}"
+            + ("" if s.get("physical", True) else "  NOT PHYSICAL: more than 1 deg past a joint's cone"),
+        ),
         ("thrust commands out of limits (samples)", f"{s.get('thrust_saturation_samples', 0)}"),
         ("simulated / wall time (s)", f"{s['sim_time_s']:.2f} / {s['wall_time_s']:.2f}"),
         ("real-time factor", f"{s['realtime_factor']:.2f}"),
