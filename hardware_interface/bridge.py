@@ -280,8 +280,20 @@ class CanBridge(LeafSystem):
             "notifier_alive": self.notifier is None or self.notifier.exception is None,
         }
 
+    DRAIN_LIMIT = 100_000  # frames read at most when closing (a bus still being written to cannot hold us)
+
     def close(self) -> None:
-        """Stop the Notifier; safe to call twice. The bus belongs to whoever opened it."""
+        """Stop the Notifier, then hand every frame already on the bus to the store, so that none that
+        arrived is lost from the counts (the Notifier may stop between two of its reads); safe to call
+        twice. The bus belongs to whoever opened it."""
         if self.notifier is not None:
             self.notifier.stop()
             self.notifier = None
+            for _ in range(self.DRAIN_LIMIT):
+                try:
+                    msg = self.bus.recv(timeout=0.0)
+                except can.CanError:  # the bus was shut down first: nothing left to read
+                    break
+                if msg is None:
+                    break
+                self.store(msg)

@@ -77,7 +77,8 @@ def test_can_sil_writes_a_log_whose_numbers_add_up(sil_log):
     heartbeat at 0 and 1 s: 3 x 256 + 2 = 770, none failing. Each node drains its setpoints at k/256 + 1/512: 256
     each, and its first one switches it to OFFBOARD at 1/512 s = 0.001953 s. The central receives, from each
     node, ATT and RATE at k/256 for k = 0..256 (the publish at the final time is dispatched) and a heartbeat at 0
-    and 1 s: 3 x (2 x 257 + 2) = 1548, less at most the 6 frames of the last instant if the Notifier stops first.
+    and 1 s: 3 x (2 x 257 + 2) = 1548, every one: the bridge drains the bus when it closes (before, the Notifier
+    could stop with the frames of the last one or two instants unread, measured 1540 under load).
     """
     code, stdout, log = sil_log
     assert code == 0
@@ -88,7 +89,7 @@ def test_can_sil_writes_a_log_whose_numbers_add_up(sil_log):
     assert (b["sent"], b["send_errors"], b["send_retries_failed"]) == (770, 0, 0)
     assert b["rejected"] == {} and b["encode_rejects"] == {} and b["link_losses"] == 0
     assert b["restarts"] == {"1": 0, "2": 0, "3": 0}
-    assert 1548 - 6 <= b["received"] <= 1548, b["received"]
+    assert b["received"] == 1548, b["received"]
     nodes = meta["can"]["nodes"]
     assert [nd["node_id"] for nd in nodes] == [1, 2, 3]
     for nd in nodes:
