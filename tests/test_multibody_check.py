@@ -654,14 +654,15 @@ def test_reduced_plant_matches_multibody_plant(name: str) -> None:
 
     # t = 0: the initial-condition mapping (p_WC = p_WPo + R_WP h_c, v_C = v_Po + w x R h_c) is
     # consistent with Drake's own COM of the n + 1 bodies.
-    for k in COMPARED:
-        np.testing.assert_allclose(mbp[k][0], red[k][0], rtol=0, atol=1e-12, err_msg=f"{name} {k} at t=0")
+    _assert_agree(mbp, red, f"\n{name}: max |multibody - reduced| over t in {SAMPLE_TIMES[0]}..{SAMPLE_TIMES[-1]} s")
 
+
+def _assert_agree(mbp: dict[str, np.ndarray], red: dict[str, np.ndarray], label: str) -> None:
+    """The same start to 1e-12, then every compared quantity within its tolerance (printed with ``label``)."""
+    for k in COMPARED:
+        np.testing.assert_allclose(mbp[k][0], red[k][0], rtol=0, atol=1e-12, err_msg=f"{label}: {k} at t=0")
     err = max_errors(mbp, red)
-    print(
-        f"\n{name}: max |multibody - reduced| over t in {SAMPLE_TIMES[0]}..{SAMPLE_TIMES[-1]} s: "
-        + ", ".join(f"{k} {v:.2e}" for k, v in err.items())
-    )
+    print(f"{label}: " + ", ".join(f"{k} {v:.2e}" for k, v in err.items()))
     assert err["p_WC"] < TOL_POSITION, err
     assert err["R_WP"] < TOL_ROTATION, err
     assert err["R_WB"] < TOL_ROTATION, err
@@ -779,19 +780,7 @@ def test_reduced_plant_with_joint_stops_matches_multibody_plant(name: str) -> No
     assert push.max(axis=0).min() > STOP_MIN_PEAK_COUPLE, push.max(axis=0)
     assert overshoot.max() < STOP_MAX_OVERSHOOT, np.degrees(overshoot)
 
-    for k in COMPARED:
-        np.testing.assert_allclose(mbp[k][0], red[k][0], rtol=0, atol=1e-12, err_msg=f"{name} {k} at t=0")
-    err = max_errors(mbp, red)
-    print(
-        f"{name}, stops: max |multibody - reduced| on the 1/128 s grid: "
-        + ", ".join(f"{k} {v:.2e}" for k, v in err.items())
-    )
-    assert err["p_WC"] < TOL_POSITION, err
-    assert err["R_WP"] < TOL_ROTATION, err
-    assert err["R_WB"] < TOL_ROTATION, err
-    assert err["v_WC"] < TOL_VELOCITY, err
-    assert err["w_WP_P"] < TOL_ANGULAR_VELOCITY, err
-    assert err["w_WB_B"] < TOL_ANGULAR_VELOCITY, err
+    _assert_agree(mbp, red, f"{name}, stops: max |multibody - reduced| on the 1/128 s grid")
 
 
 # slow: 27 s, plus the prototype's multibody run (~30 s) on a worker that has not cached it. One
