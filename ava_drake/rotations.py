@@ -250,14 +250,17 @@ def quaternion_object(q: np.ndarray) -> Quaternion:
     return Quaternion(quat_normalize(np.asarray(q, dtype=float)))
 
 
+def quat_z_axis_f(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``R e3`` of the (w, x, y, z) quaternion (normalised first), on Python floats."""
+    s = 2.0 / (w * w + x * x + y * y + z * z)
+    return s * (x * z + w * y), s * (y * z - w * x), 1.0 - s * (x * x + y * y)
+
+
 def quat_z_axes(Q: np.ndarray) -> np.ndarray:
     """Third columns ``R e3`` of the rotations of an [n, 4] array of quaternions (normalised first)."""
     rows = np.asarray(Q, dtype=float).tolist()
-    out = []
-    for w, x, y, z in rows:  # scalar code: faster than numpy's vectorised ops for the n <= 100 of an assembly
-        s = 2.0 / (w * w + x * x + y * y + z * z)
-        out.append((s * (x * z + w * y), s * (y * z - w * x), 1.0 - s * (x * x + y * y)))
-    return np.array(out).reshape(len(rows), 3)
+    # scalar code: faster than numpy's vectorised ops for the n <= 100 of an assembly
+    return np.array([quat_z_axis_f(*q) for q in rows]).reshape(len(rows), 3)
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -20,6 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ava_drake.params import load_assembly
+from ava_drake.scenarios import load_scenario
+
+try:  # the run loop's home after issue 12; a tree from before the layout change has it in diagrams
+    from diagrams.run import run_simulation
+except ImportError:
+    from diagrams import run_simulation
+
 REPO = Path(__file__).resolve().parents[1]
 ASSEMBLIES = ("prototype", str(REPO / "configs/assemblies/quad4.yaml"), str(REPO / "configs/assemblies/hex6.yaml"))
 SCENARIOS = ("hover-wind", "independent-6d", "large-attitude-error")
@@ -35,14 +43,6 @@ RUNS = {
 def _run(
     assembly: str, scenario: str, controller: str = "tlc", allocator: str = "pinv", duration: float = DURATION
 ) -> dict[str, np.ndarray]:
-    # imported at call time, so that the tool runs on the tree it measures, before and after a layout change
-    from ava_drake.params import load_assembly
-    from ava_drake.scenarios import load_scenario
-
-    try:  # the run loop's home after issue 12
-        from diagrams.run import run_simulation
-    except ImportError:
-        from diagrams import run_simulation
     result = run_simulation(
         load_assembly(assembly), load_scenario(scenario), controller, duration=duration, allocator=allocator
     )

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from conftest import cached_run
 
+from ava_app.basin import trial
 from ava_drake.metrics import settling_time, tracking_errors
 from ava_drake.rotations import quat_to_rotmat
 from diagrams import ExitStatus
@@ -75,8 +76,6 @@ def test_the_recovery_basin_with_stops_on_ends_near_62_degrees(axis, inside, out
     Here 6° inside the edge recovers and 6° outside it ends CRASHED on the floor; 179° roll
     (``large-attitude-error-roll``: the platform upside down, its quadrotors' thrust pointing down within 55°
     of its normal) crashes at once."""
-    from ava_app.basin import trial
-
     ok, r = trial(axis, inside)
     assert ok, r.message
     assert r.summary["physical"]

@@ -13,6 +13,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer, Multiplexer
 from scipy.spatial.transform import Rotation
 
+from ava_drake.errors import AssemblyError
 from ava_drake.params import ASSEMBLY_DIR, load_assembly
 from ava_drake.scenarios import builtin_scenarios
 from ava_drake.systems import JointStops, PayloadDynamics, SubAircraftAttitudeDynamics
@@ -172,8 +173,6 @@ def test_no_quadrotor_passes_its_cone_by_more_than_a_degree(scenario):
 
 def test_an_assembly_that_cannot_hover_with_margin_is_refused_with_its_numbers():
     """5 N motors (20 N a quadrotor, 60 N for 61.2 N of weight), or joints that leave the COM outside them."""
-    from ava_drake.errors import AssemblyError
-
     weak = {"base": "prototype", "sub_aircraft_defaults": {"thrust_max": 20.0}}
     with pytest.raises(AssemblyError, match=r"sums to 60\.0 N, below 1\.1 x the weight 61\.2 N \(m_t = 6\.24 kg\)"):
         load_assembly(weak)

@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from ..params import Assembly
-from ..rotations import quat_to_rotmat, quat_to_rotmat_batch
+from ..rotations import quat_to_rotmat, quat_to_rotmat_batch, quat_z_axis_f
 from ..state import PAYLOAD_STATE_SIZE, SUB_STATE_SIZE
 
 
@@ -114,14 +114,10 @@ class JointStops(LeafSystem):
 
     def _inside(self, x: np.ndarray, subs: np.ndarray) -> bool:
         """Whether z_i · n >= cos(cone_i) for every quadrotor (scalar code, the hot path)."""
-        w, a, b, c = x[3:7].tolist()
-        s0 = 2.0 / (w * w + a * a + b * b + c * c)
-        n0, n1, n2 = s0 * (a * c + w * b), s0 * (b * c - w * a), 1.0 - s0 * (a * a + b * b)
+        n0, n1, n2 = quat_z_axis_f(*x[3:7].tolist())
         q = subs.tolist()
         for i, cos_cone in enumerate(self._cos_cone_f):
-            w, a, b, c = q[7 * i : 7 * i + 4]
-            si = 2.0 / (w * w + a * a + b * b + c * c)
-            z0, z1, z2 = si * (a * c + w * b), si * (b * c - w * a), 1.0 - si * (a * a + b * b)
+            z0, z1, z2 = quat_z_axis_f(*q[7 * i : 7 * i + 4])
             if z0 * n0 + z1 * n1 + z2 * n2 < cos_cone:
                 return False
         return True
