@@ -62,6 +62,9 @@ class SubAircraft:
     torque_scale: np.ndarray  # N·m per unit of PX4's normalised torque, body axes
     stop_stiffness: float  # N·m/rad, the joint stop's spring (ava_drake.systems.joint_stops)
     stop_damping: float  # N·m·s/rad, the joint stop's damper
+    # What the paper's reduction (Remark 1) leaves out; only plant="multibody" models them:
+    joint_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, joint centre from the COM, body FLU
+    joint_damping: float = 0.0  # N·m·s/rad, viscous friction of the ball joint (relative rotation)
 
 
 @dataclass(frozen=True)
@@ -214,6 +217,8 @@ class Assembly:
             "cone_half_angle_deg": [math.degrees(s.cone_half_angle) for s in self.subs],
             "joint_stop_stiffness": [s.stop_stiffness for s in self.subs],
             "joint_stop_damping": [s.stop_damping for s in self.subs],
+            "joint_offset": [s.joint_offset.tolist() for s in self.subs],
+            "joint_damping": [s.joint_damping for s in self.subs],
             "node_ids": [s.node_id for s in self.subs],
             "sub_names": [s.name for s in self.subs],
         }
@@ -277,6 +282,8 @@ def _build(data: dict, source: str) -> Assembly:
         k_stop = s.number("joint_stop_stiffness", k_default, positive=True, unit="N m/rad")
         c_default = 2.0 * 0.7 * math.sqrt(k_stop * float(inertia[0, 0]))
         c_stop = s.number("joint_stop_damping", c_default, nonneg=True, unit="N m s/rad")
+        joint_offset = s.array("joint_offset", (3,), [0.0, 0.0, 0.0], unit="m, joint from COM, body")
+        joint_damping = s.number("joint_damping", 0.0, nonneg=True, unit="N m s/rad")
         s.finish()
         subs.append(
             SubAircraft(
@@ -292,6 +299,8 @@ def _build(data: dict, source: str) -> Assembly:
                 tscale,
                 k_stop,
                 c_stop,
+                joint_offset,
+                joint_damping,
             )  # fmt: skip
         )
     ids = [s.node_id for s in subs]

@@ -58,6 +58,62 @@ def initial_sub_states(assembly: Assembly, payload_state: np.ndarray) -> list[np
     return out
 
 
+@dataclass
+class Actuation:
+    """The sub-aircraft's own flight controllers (PX4) and what their actuators produce, for any plant side.
+
+    ``thrust`` (n, N) and ``torque`` (3n, N·m, each in its body frame FLU) are what the sub-aircraft apply:
+    the plant side (reduced or multibody) applies exactly these.
+    """
+
+    attitude_command: InputPort | None  # 4n: q_WB_d per sub-aircraft (None with external setpoints)
+    thrust_command: InputPort | None  # n: T_i, N (None with external setpoints)
+    thrust: OutputPort  # n, N, applied along each body's +z
+    torque: OutputPort  # 3n, N·m, body frame of each sub-aircraft
+    controllers: list[Any]  # the Px4AttitudeController of each sub-aircraft
+
+
+def add_sub_aircraft_actuation(
+    builder: DiagramBuilder,
+    asm: Assembly,
+    scenario: Scenario,
+    sub_states: OutputPort,
+    external_setpoints: bool = False,
+) -> Actuation:
+    """Per sub-aircraft: the PX4 attitude and rate controller fed by its ``sub_state`` (from ``sub_states``, 7n).
+
+    With ``external_setpoints`` the controllers' ``attitude_setpoint`` / ``thrust_setpoint`` inputs are left for
+    the caller to connect (the CAN plant's emulated nodes drive them)."""
+    n = asm.n
+    if not external_setpoints:
+        att_demux = builder.AddNamedSystem("attitude_command_demux", Demultiplexer(4 * n, 4))
+        thr_demux = builder.AddNamedSystem("thrust_command_demux", Demultiplexer(n, 1))
+    state_demux = builder.AddNamedSystem("sub_state_demux", Demultiplexer(7 * n, 7))
+    builder.Connect(sub_states, state_demux.get_input_port(0))
+    thrust_mux = builder.AddNamedSystem("thrust_mux", Multiplexer([1] * n))
+    torque_mux = builder.AddNamedSystem("torque_mux", Multiplexer([3] * n))
+    ctrls = []
+    for i in range(n):
+        fail = [f.time for f in scenario.failures if f.node_id == asm.subs[i].node_id]
+        ctl = builder.AddNamedSystem(
+            f"sub{i}_attitude_controller", Px4AttitudeController(asm, i, fail_time=min(fail) if fail else None)
+        )
+        if not external_setpoints:
+            builder.Connect(att_demux.get_output_port(i), ctl.GetInputPort("attitude_setpoint"))
+            builder.Connect(thr_demux.get_output_port(i), ctl.GetInputPort("thrust_setpoint"))
+        builder.Connect(state_demux.get_output_port(i), ctl.GetInputPort("sub_state"))
+        builder.Connect(ctl.GetOutputPort("thrust"), thrust_mux.get_input_port(i))
+        builder.Connect(ctl.GetOutputPort("torque"), torque_mux.get_input_port(i))
+        ctrls.append(ctl)
+    return Actuation(
+        attitude_command=None if external_setpoints else att_demux.get_input_port(0),
+        thrust_command=None if external_setpoints else thr_demux.get_input_port(0),
+        thrust=thrust_mux.get_output_port(0),
+        torque=torque_mux.get_output_port(0),
+        controllers=ctrls,
+    )
+
+
 def add_simulated_plant(
     builder: DiagramBuilder, asm: Assembly, scenario: Scenario, external_setpoints: bool = False, **options: Any
 ) -> PlantPorts:
@@ -72,39 +128,26 @@ def add_simulated_plant(
     n = asm.n
     x0 = scenario.initial_payload_state()
     payload = builder.AddNamedSystem("payload_dynamics", PayloadDynamics(asm, x0))
-    if not external_setpoints:
-        att_demux = builder.AddNamedSystem("attitude_command_demux", Demultiplexer(4 * n, 4))
-        thr_demux = builder.AddNamedSystem("thrust_command_demux", Demultiplexer(n, 1))
     sub_mux = builder.AddNamedSystem("sub_states_mux", Multiplexer([7] * n))
-    thrust_mux = builder.AddNamedSystem("thrust_mux", Multiplexer([1] * n))
-    torque_mux = builder.AddNamedSystem("torque_mux", Multiplexer([3] * n))
+    torque_demux = builder.AddNamedSystem("torque_demux", Demultiplexer(3 * n, 3))
     dist = None
     if scenario.disturbance.active:
         dist = builder.AddNamedSystem("disturbance", DisturbanceSource(scenario.disturbance, n))
         builder.Connect(dist.GetOutputPort("disturbance_wrench"), payload.GetInputPort("disturbance_wrench"))
         sub_dist_demux = builder.AddNamedSystem("sub_disturbance_demux", Demultiplexer(3 * n, 3))
         builder.Connect(dist.GetOutputPort("sub_disturbance"), sub_dist_demux.get_input_port(0))
-    subs, ctrls = [], []
+    subs = []
     for i, xs0 in enumerate(initial_sub_states(asm, x0)):
         dyn = builder.AddNamedSystem(f"sub{i}_attitude_dynamics", SubAircraftAttitudeDynamics(asm, i, xs0))
-        fail = [f.time for f in scenario.failures if f.node_id == asm.subs[i].node_id]
-        ctl = builder.AddNamedSystem(
-            f"sub{i}_attitude_controller", Px4AttitudeController(asm, i, fail_time=min(fail) if fail else None)
-        )
-        if not external_setpoints:
-            builder.Connect(att_demux.get_output_port(i), ctl.GetInputPort("attitude_setpoint"))
-            builder.Connect(thr_demux.get_output_port(i), ctl.GetInputPort("thrust_setpoint"))
-        builder.Connect(dyn.GetOutputPort("sub_state"), ctl.GetInputPort("sub_state"))
-        builder.Connect(ctl.GetOutputPort("torque"), dyn.GetInputPort("torque"))
+        builder.Connect(torque_demux.get_output_port(i), dyn.GetInputPort("torque"))
         builder.Connect(dyn.GetOutputPort("sub_state"), sub_mux.get_input_port(i))
-        builder.Connect(ctl.GetOutputPort("thrust"), thrust_mux.get_input_port(i))
-        builder.Connect(ctl.GetOutputPort("torque"), torque_mux.get_input_port(i))
         if dist is not None:
             builder.Connect(sub_dist_demux.get_output_port(i), dyn.GetInputPort("disturbance"))
         subs.append(dyn)
-        ctrls.append(ctl)
+    act = add_sub_aircraft_actuation(builder, asm, scenario, sub_mux.get_output_port(0), external_setpoints)
+    builder.Connect(act.torque, torque_demux.get_input_port(0))
     builder.Connect(sub_mux.get_output_port(0), payload.GetInputPort("sub_states"))
-    builder.Connect(thrust_mux.get_output_port(0), payload.GetInputPort("thrust"))
+    builder.Connect(act.thrust, payload.GetInputPort("thrust"))
     stops = None
     if scenario.joint_stops:  # the cones as hard stops: a couple between each quadrotor and the platform
         stops = builder.AddNamedSystem("joint_stops", JointStops(asm))
@@ -116,16 +159,16 @@ def add_simulated_plant(
         for i, dyn in enumerate(subs):
             builder.Connect(stop_demux.get_output_port(i), dyn.GetInputPort("stop_torque"))
     return PlantPorts(
-        attitude_command=None if external_setpoints else att_demux.get_input_port(0),
-        thrust_command=None if external_setpoints else thr_demux.get_input_port(0),
+        attitude_command=act.attitude_command,
+        thrust_command=act.thrust_command,
         payload_state=payload.GetOutputPort("payload_state"),
         sub_states=sub_mux.get_output_port(0),
-        thrust=thrust_mux.get_output_port(0),
-        torque=torque_mux.get_output_port(0),
+        thrust=act.thrust,
+        torque=act.torque,
         systems={
             "payload": payload,
             "sub_dynamics": subs,
-            "sub_controllers": ctrls,
+            "sub_controllers": act.controllers,
             "disturbance": dist,
             "joint_stops": stops,
         },
