@@ -51,6 +51,7 @@ from ava_drake.visualization import MeshcatAssemblyVisualizer
 from mpc import MpcController
 
 from .can_plant import add_can_plant
+from .multibody_plant import add_multibody_plant
 from .plants import PlantPorts, add_simulated_plant
 
 
@@ -65,7 +66,11 @@ def _mpc_factory(asm: Assembly, scenario: Scenario) -> LeafSystem:
 CONTROLLERS: dict[str, Callable[[Assembly, Scenario], LeafSystem]] = {"tlc": _tlc_factory, "mpc": _mpc_factory}
 
 
-PLANTS: dict[str, Callable[..., PlantPorts]] = {"sim": add_simulated_plant, "can": add_can_plant}
+PLANTS: dict[str, Callable[..., PlantPorts]] = {
+    "sim": add_simulated_plant,
+    "can": add_can_plant,
+    "multibody": add_multibody_plant,  # the same assembly as a Drake MultibodyPlant (joint offset, damping)
+}
 
 ALLOCATORS: dict[str, Callable[[Assembly], LeafSystem]] = {
     "pinv": PseudoInverseAllocator,  # eq. (26): N⁺, limits not considered (the paper's)
