@@ -63,7 +63,7 @@ def control_margin(assembly: Any, available: np.ndarray | None = None) -> np.nda
     for i, s in enumerate(assembly.subs):
         if avail[i] < 0.5:
             continue
-        for a in thrust_polytope(s.thrust_max, s.cone_half_angle):
+        for a in thrust_polytope(s.planned_thrust_max, s.cone_half_angle):
             r = np.zeros(3 * n + 1)
             r[3 * i : 3 * i + 3] = a[:3]
             rows.append(r)
@@ -71,7 +71,7 @@ def control_margin(assembly: Any, available: np.ndarray | None = None) -> np.nda
         r = np.zeros(3 * n + 1)
         r[3 * i + 2] = -1.0
         rows.append(r)
-        rhs.append(-s.thrust_min)
+        rhs.append(-s.planned_thrust_min)
     bounds = [(None, None) if avail[i] > 0.5 else (0.0, 0.0) for i in range(n) for _ in range(3)] + [(None, 1.0)]
     u_hover = np.array([0.0, 0.0, W, 0.0, 0.0, 0.0])
     scale = np.array([W] * 3 + [W * ell] * 3)

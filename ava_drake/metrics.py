@@ -93,7 +93,9 @@ def summarize_run(
     sub-aircraft from its failure time on (``failures``: the scenario's :class:`Failure` list): a dead
     vehicle's zero command or limp tilt is not a limit the allocator broke. With the stops' couple
     logged (``stop_torque``): ``stop_contact_s`` (s with any quadrotor on its stop) and
-    ``stop_torque_peak_Nm`` (the largest couple on one quadrotor).
+    ``stop_torque_peak_Nm`` (the largest couple on one quadrotor). With the motors logged
+    (``allocation_saturated``, ``motor_thrust``): ``motor_clip_s`` (s during which some live sub-aircraft's PX4
+    allocation clipped its motors, the torque setpoint not met), ``motor_thrust_max_N`` (the largest motor thrust).
     """
     e_p, e_R = tracking_errors(log)
     _require_finite(log["t"], e_p, "the position error (log keys p0, p0_ref)")
@@ -125,8 +127,18 @@ def summarize_run(
         dt = float(np.median(np.diff(log["t"]))) if K > 1 else 0.0
         out["stop_contact_s"] = float(np.count_nonzero(mag.max(axis=1) > 0.0) * dt)
         out["stop_torque_peak_Nm"] = float(mag.max(initial=0.0))
+    dt = float(np.median(np.diff(log["t"]))) if K > 1 else 0.0
+    alive = np.ones_like(log["tilt"], dtype=bool)
     if assembly is not None:
         ids = [s.node_id for s in assembly.subs]
+        for f in failures:
+            alive[log["t"] >= f.time, ids.index(f.node_id)] = False
+    if "allocation_saturated" in log:
+        clipped = (np.asarray(log["allocation_saturated"]) > 0.5) & alive
+        out["motor_clip_s"] = float(np.count_nonzero(clipped.any(axis=1)) * dt)
+    if "motor_thrust" in log:
+        out["motor_thrust_max_N"] = float(np.max(log["motor_thrust"], initial=0.0))
+    if assembly is not None:
         alive = np.ones_like(log["tilt"], dtype=bool)
         for f in failures:
             alive[log["t"] >= f.time, ids.index(f.node_id)] = False

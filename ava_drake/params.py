@@ -22,6 +22,7 @@ import numpy as np
 from .config_io import Reader, deep_merge, parse_period, resolve_config
 from .errors import AssemblyError
 from .limits import control_margin
+from .mixer import AIRMODES, QuadX
 from .rotations import hat as _hat
 
 __all__ = [
@@ -59,12 +60,34 @@ class SubAircraft:
     thrust_max: float  # N
     cone_half_angle: float  # rad, joint range from the platform normal
     heading: float  # rad, yaw of this quadrotor relative to the payload's heading (Remark 4)
-    torque_scale: np.ndarray  # N·m per unit of PX4's normalised torque, body axes
     stop_stiffness: float  # N·m/rad, the joint stop's spring (ava_drake.systems.joint_stops)
     stop_damping: float  # N·m·s/rad, the joint stop's damper
+    motors: QuadX  # its four motors: thrust_max/4 and thrust_min/4 each (N), arm (m), yaw moment coefficient (m)
+    motor_time_constant_up: float  # s, the rotor speed's first-order lag while speeding up
+    motor_time_constant_down: float  # s, ... while slowing down
+    motor_thrust_curve: float  # the motors' true thrust curve factor f: rel_thrust = f x² + (1 − f) x
+    torque_reserve: float  # fraction of PX4's full roll/pitch torque kept free at the planned thrust limits
     # What the paper's reduction (Remark 1) leaves out; only plant="multibody" models them:
     joint_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, joint centre from the COM, body FLU
     joint_damping: float = 0.0  # N·m·s/rad, viscous friction of the ball joint (relative rotation)
+
+    @property
+    def torque_scale(self) -> np.ndarray:
+        """N·m per unit of PX4's normalised roll, pitch, yaw torque (unsaturated; from the motors' geometry)."""
+        return self.motors.unit_torque()
+
+    @property
+    def planned_thrust_max(self) -> float:
+        """N: the highest thrust the payload allocators plan, leaving ``torque_reserve`` of full roll torque to PX4.
+
+        With airmode off each motor of a quad-X moves by ±ρ/√2 of its full thrust for a normalised roll torque ρ,
+        so the collective may reach 1 − ρ/√2 of ``thrust_max``."""
+        return self.thrust_max * (1.0 - self.torque_reserve / math.sqrt(2.0))
+
+    @property
+    def planned_thrust_min(self) -> float:
+        """N: the lowest planned thrust, idle plus the same reserve."""
+        return self.thrust_max * (self.motors.lower + self.torque_reserve / math.sqrt(2.0))
 
 
 @dataclass(frozen=True)
@@ -81,7 +104,10 @@ class Px4Gains:
     rate_d: np.ndarray  # normalised torque per rad/s²
     rate_ff: np.ndarray  # normalised torque per rad/s
     integrator_limit: np.ndarray  # normalised torque
-    dterm_cutoff_hz: float  # Hz, low-pass on the derivative of the measured rate
+    dterm_cutoff_hz: float  # Hz, IMU_DGYRO_CUTOFF: 2nd-order Butterworth on the derivative of the measured rate
+    gyro_cutoff_hz: float  # Hz, IMU_GYRO_CUTOFF: 2nd-order Butterworth on the measured rate
+    thr_mdl_fac: float  # THR_MDL_FAC: the thrust curve PX4 inverts (0: linear)
+    airmode: int  # MC_AIRMODE: 0 disabled, 1 roll/pitch, 2 roll/pitch/yaw (ava_drake.mixer)
 
 
 @dataclass(frozen=True)
@@ -171,6 +197,15 @@ class Assembly:
     def thrust_min(self) -> np.ndarray:
         return np.array([s.thrust_min for s in self.subs])
 
+    @property
+    def planned_thrust_max(self) -> np.ndarray:
+        """N: what the payload allocators plan against (``SubAircraft.planned_thrust_max``)."""
+        return np.array([s.planned_thrust_max for s in self.subs])
+
+    @property
+    def planned_thrust_min(self) -> np.ndarray:
+        return np.array([s.planned_thrust_min for s in self.subs])
+
     def with_added_mass(
         self, mass: float, offset_P: np.ndarray | None = None, inertia: np.ndarray | None = None
     ) -> Assembly:
@@ -214,6 +249,8 @@ class Assembly:
             "gravity": self.gravity,
             "thrust_min": self.thrust_min.tolist(),
             "thrust_max": self.thrust_max.tolist(),
+            "planned_thrust_min": self.planned_thrust_min.tolist(),
+            "planned_thrust_max": self.planned_thrust_max.tolist(),
             "cone_half_angle_deg": [math.degrees(s.cone_half_angle) for s in self.subs],
             "joint_stop_stiffness": [s.stop_stiffness for s in self.subs],
             "joint_stop_damping": [s.stop_damping for s in self.subs],
@@ -273,9 +310,25 @@ def _build(data: dict, source: str) -> Assembly:
         if cone > 180:
             raise s.err("cone_half_angle_deg", cone, "must be at most 180 deg")
         heading = s.number("heading_deg", 0.0, unit="deg")
-        tscale = s.array("torque_scale", (3,), unit="N m per unit normalised torque")
-        if np.any(tscale <= 0):
-            raise s.err("torque_scale", tscale.tolist(), "every entry must be > 0 (N m)")
+        if "torque_scale" in merged:
+            raise s.err(
+                "torque_scale",
+                merged["torque_scale"],
+                "is derived from the motors now (PX4's mix of arm_length and yaw_moment_coefficient); remove it",
+            )
+        arm = s.number("arm_length", positive=True, unit="m")
+        km = s.number("yaw_moment_coefficient", positive=True, unit="m")
+        if tmin >= tmax / 2:
+            raise s.err("thrust_min", tmin, f"idle must be below half of thrust_max = {tmax} N")
+        motors = QuadX(tmax / 4.0, tmin / 4.0, arm, km)
+        tau_up = s.number("motor_time_constant_up", positive=True, unit="s")
+        tau_down = s.number("motor_time_constant_down", positive=True, unit="s")
+        curve = s.number("motor_thrust_curve", 0.0, nonneg=True)
+        if curve > 1:
+            raise s.err("motor_thrust_curve", curve, "must be in [0, 1]")
+        reserve = s.number("torque_reserve", nonneg=True)
+        if motors.lower + math.sqrt(2.0) * reserve >= 1.0:
+            raise s.err("torque_reserve", reserve, "leaves no thrust range to plan in; give a value below 0.5")
         # unless the file says otherwise: the prototype's stop frequency, sqrt(k / J_xx) = 343 rad/s (see
         # assemblies/prototype.yaml), damped at ζ = 0.7 on the quadrotor's roll inertia
         k_default = float(inertia[0, 0]) * STOP_FREQUENCY**2
@@ -296,9 +349,13 @@ def _build(data: dict, source: str) -> Assembly:
                 tmax,
                 math.radians(cone),
                 math.radians(heading),
-                tscale,
                 k_stop,
                 c_stop,
+                motors,
+                tau_up,
+                tau_down,
+                curve,
+                reserve,
                 joint_offset,
                 joint_damping,
             )  # fmt: skip
@@ -328,7 +385,16 @@ def _build(data: dict, source: str) -> Assembly:
         rate_ff=a.array("rate_ff", (3,), [0.0, 0.0, 0.0]),
         integrator_limit=a.array("integrator_limit", (3,)),
         dterm_cutoff_hz=a.number("dterm_cutoff_hz", positive=True, unit="Hz"),
+        gyro_cutoff_hz=a.number("gyro_cutoff_hz", positive=True, unit="Hz"),
+        thr_mdl_fac=a.number("thr_mdl_fac", 0.0, nonneg=True),
+        airmode=_airmode(a),
     )
+    if px4.thr_mdl_fac > 1:
+        raise a.err("thr_mdl_fac", px4.thr_mdl_fac, "must be in [0, 1] (THR_MDL_FAC)")
+    nyquist = 0.5 / px4.rate_period
+    for key in ("dterm_cutoff_hz", "gyro_cutoff_hz"):
+        if getattr(px4, key) >= nyquist:
+            raise a.err(key, getattr(px4, key), f"must be below the rate loop's Nyquist frequency {nyquist:g} Hz")
     if px4.yaw_weight > 1:
         raise a.err("yaw_weight", px4.yaw_weight, "must be in [0, 1]")
     if np.any(px4.rate_limit <= 0):
@@ -362,6 +428,13 @@ def _build(data: dict, source: str) -> Assembly:
     return asm
 
 
+def _airmode(a: Reader) -> int:
+    mode = a.raw("airmode", "disabled")
+    if mode not in AIRMODES:
+        raise a.err("airmode", mode, f"must be one of {', '.join(AIRMODES)} (MC_AIRMODE 0, 1, 2)")
+    return AIRMODES[mode]
+
+
 HOVER_THRUST_RATIO = 1.1  # the sub-aircraft's summed thrust limits must exceed the weight by 10 %
 _HOVER_MARGINS: dict[bytes, float] = {}
 
@@ -370,15 +443,21 @@ def _require_hover_margin(asm: Assembly, source: str) -> None:
     """Refuse an assembly that cannot hover with margin: its summed thrust limits below 1.1 × its weight, or the
     hover wrench out of reach of thrusts inside every limit and cone (a negative control margin at hover)."""
     weight = asm.m_t * asm.gravity
-    total = float(asm.thrust_max.sum())
+    total = float(asm.planned_thrust_max.sum())
     if total < HOVER_THRUST_RATIO * weight:
         raise AssemblyError(
-            f"{source}: field 'sub_aircraft[*].thrust_max' sums to {total:.1f} N, below {HOVER_THRUST_RATIO:g} x the "
-            f"weight {weight:.1f} N (m_t = {asm.m_t:.2f} kg): the assembly cannot hover with margin; give stronger "
-            "sub-aircraft or a lighter payload"
+            f"{source}: the planned thrust limits (thrust_max less the torque reserve) sum to {total:.1f} N, below "
+            f"{HOVER_THRUST_RATIO:g} x the weight {weight:.1f} N (m_t = {asm.m_t:.2f} kg): the assembly cannot hover "
+            "with margin; give stronger sub-aircraft or a lighter payload"
         )
     key = np.concatenate(
-        [asm.N.ravel(), asm.thrust_min, asm.thrust_max, [s.cone_half_angle for s in asm.subs], [asm.m_t, asm.gravity]]
+        [
+            asm.N.ravel(),
+            asm.planned_thrust_min,
+            asm.planned_thrust_max,
+            [s.cone_half_angle for s in asm.subs],
+            [asm.m_t, asm.gravity],
+        ]
     ).tobytes()
     if key not in _HOVER_MARGINS:  # 12 linear programs (about 25 ms): once per distinct geometry and limits
         _HOVER_MARGINS[key] = float(np.min(control_margin(asm)))

@@ -197,6 +197,8 @@ def build_diagram(
     builder.Connect(measured, alloc.GetInputPort("payload_state"))
     builder.Connect(alloc.GetOutputPort("thrust_command"), ports.thrust_command)
     builder.Connect(alloc.GetOutputPort("attitude_command"), ports.attitude_command)
+    if ctrl.HasInputPort("allocation_saturated"):  # the TLC's anti-windup
+        builder.Connect(alloc.GetOutputPort("allocation_saturated"), ctrl.GetInputPort("allocation_saturated"))
 
     recorder = None
     if record and ports.sub_states is not None:
@@ -209,11 +211,16 @@ def build_diagram(
         builder.Connect(reference, recorder.GetInputPort("reference"))
         builder.Connect(ctrl.GetOutputPort("wrench_command"), recorder.GetInputPort("wrench_command"))
         builder.Connect(alloc.GetOutputPort("thrust_command"), recorder.GetInputPort("thrust_command"))
-        if ports.stop_torque is not None:
-            builder.Connect(ports.stop_torque, recorder.GetInputPort("stop_torque"))
-        else:  # a plant without stops (or one that does not expose them): no couple
-            zeros = builder.AddNamedSystem("no_stop_torque", ConstantVectorSource(np.zeros(3 * plant_asm.n)))
-            builder.Connect(zeros.get_output_port(), recorder.GetInputPort("stop_torque"))
+        # a plant without stops or motors (or one that does not expose them): zeros
+        for name, port, size in (
+            ("stop_torque", ports.stop_torque, 3),
+            ("motor_thrust", ports.motor_thrust, 4),
+            ("allocation_saturated", ports.allocation_saturated, 1),
+        ):
+            if port is None:
+                zeros = builder.AddNamedSystem(f"no_{name}", ConstantVectorSource(np.zeros(size * plant_asm.n)))
+                port = zeros.get_output_port()
+            builder.Connect(port, recorder.GetInputPort(name))
 
     stats_log = alloc_log = None
     if record and alloc.HasOutputPort("allocation_status"):

@@ -173,7 +173,7 @@ def add_can_plant(
         builder.Connect(node.GetOutputPort("attitude_setpoint"), ctl.GetInputPort("attitude_setpoint"))
         builder.Connect(node.GetOutputPort("thrust_setpoint"), ctl.GetInputPort("thrust_setpoint"))
         builder.Connect(dyn.GetOutputPort("sub_state"), node.GetInputPort("sub_state"))
-        builder.Connect(ctl.GetOutputPort("thrust"), node.GetInputPort("thrust"))
+        builder.Connect(sim.systems["thrust_demux"].get_output_port(i), node.GetInputPort("thrust"))
         nodes.append(node)
     fmu = builder.AddNamedSystem("fmu_stand_in", FmuStandIn(fmu_period, scenario.initial_payload_state()))
     builder.Connect(sim.payload_state, fmu.GetInputPort("payload_state"))
@@ -189,6 +189,9 @@ def add_can_plant(
         true_payload_state=sim.payload_state,
         closers=closers,
         link_health=bridge.GetOutputPort("link_health"),
+        stop_torque=sim.stop_torque,
+        motor_thrust=sim.motor_thrust,
+        allocation_saturated=sim.allocation_saturated,
     )
 
 

@@ -24,6 +24,7 @@ from ava_drake.state import Q, sub_state
 from ava_drake.systems import (
     DisturbanceSource,
     JointStops,
+    MotorDynamics,
     PayloadDynamics,
     Px4AttitudeController,
     SubAircraftAttitudeDynamics,
@@ -45,6 +46,8 @@ class PlantPorts:
     true_payload_state: OutputPort | None = None  # 13: the plant's own state when it differs from payload_state
     closers: list[Callable[[], None]] = field(default_factory=list)  # called by AvaDiagram.close()
     link_health: OutputPort | None = None  # n: 1 while a node's telemetry is fresh (the CAN bridge)
+    motor_thrust: OutputPort | None = None  # 4n, N, each motor's thrust
+    allocation_saturated: OutputPort | None = None  # n: 1 while a sub-aircraft's PX4 allocation clips
 
 
 def initial_sub_states(assembly: Assembly, payload_state: np.ndarray) -> list[np.ndarray]:
@@ -60,10 +63,10 @@ def initial_sub_states(assembly: Assembly, payload_state: np.ndarray) -> list[np
 
 @dataclass
 class Actuation:
-    """The sub-aircraft's own flight controllers (PX4) and what their actuators produce, for any plant side.
+    """The sub-aircraft's own flight controllers (PX4) and their motors, for any plant side.
 
-    ``thrust`` (n, N) and ``torque`` (3n, N·m, each in its body frame FLU) are what the sub-aircraft apply:
-    the plant side (reduced or multibody) applies exactly these.
+    ``thrust`` (n, N) and ``torque`` (3n, N·m, each in its body frame FLU) are what the motors produce: the plant
+    side (reduced or multibody) applies exactly these.
     """
 
     attitude_command: InputPort | None  # 4n: q_WB_d per sub-aircraft (None with external setpoints)
@@ -71,6 +74,17 @@ class Actuation:
     thrust: OutputPort  # n, N, applied along each body's +z
     torque: OutputPort  # 3n, N·m, body frame of each sub-aircraft
     controllers: list[Any]  # the Px4AttitudeController of each sub-aircraft
+    motors: Any = None  # the MotorDynamics of all of them
+    motor_thrust: OutputPort | None = None  # 4n, N, each motor's thrust
+    allocation_saturated: OutputPort | None = None  # n: 1 while a PX4 allocation clips (torque setpoint not met)
+    thrust_demux: Any = None  # per sub-aircraft thrust (output i: 1, N), e.g. for the CAN nodes' telemetry
+
+
+def hover_thrusts(asm: Assembly, payload_state: np.ndarray) -> np.ndarray:
+    """N: each sub-aircraft's share of the hover wrench by N⁺ (eq. 26) at this attitude: where the motors start."""
+    F_P = quat_to_rotmat(payload_state[Q]).T @ np.array([0.0, 0.0, asm.m_t * asm.gravity])
+    Y = asm.N_pinv @ np.concatenate([F_P, np.zeros(3)])
+    return np.linalg.norm(Y.reshape(asm.n, 3), axis=1)
 
 
 def add_sub_aircraft_actuation(
@@ -80,37 +94,47 @@ def add_sub_aircraft_actuation(
     sub_states: OutputPort,
     external_setpoints: bool = False,
 ) -> Actuation:
-    """Per sub-aircraft: the PX4 attitude and rate controller fed by its ``sub_state`` (from ``sub_states``, 7n).
+    """Per sub-aircraft: the PX4 attitude and rate controller and control allocation fed by its ``sub_state`` (from
+    ``sub_states``, 7n), then one :class:`MotorDynamics` for all motors; they start at the hover thrust.
 
     With ``external_setpoints`` the controllers' ``attitude_setpoint`` / ``thrust_setpoint`` inputs are left for
-    the caller to connect (the CAN plant's emulated nodes drive them)."""
+    the caller to connect (the CAN plant's emulated nodes drive them). A scenario's failure cuts that sub-aircraft's
+    motors at its time."""
     n = asm.n
+    t0 = hover_thrusts(asm, scenario.initial_payload_state())
     if not external_setpoints:
         att_demux = builder.AddNamedSystem("attitude_command_demux", Demultiplexer(4 * n, 4))
         thr_demux = builder.AddNamedSystem("thrust_command_demux", Demultiplexer(n, 1))
     state_demux = builder.AddNamedSystem("sub_state_demux", Demultiplexer(7 * n, 7))
     builder.Connect(sub_states, state_demux.get_input_port(0))
-    thrust_mux = builder.AddNamedSystem("thrust_mux", Multiplexer([1] * n))
-    torque_mux = builder.AddNamedSystem("torque_mux", Multiplexer([3] * n))
-    ctrls = []
+    cmd_mux = builder.AddNamedSystem("motor_command_mux", Multiplexer([4] * n))
+    sat_mux = builder.AddNamedSystem("allocation_saturated_mux", Multiplexer([1] * n))
+    ctrls, fails = [], []
     for i in range(n):
         fail = [f.time for f in scenario.failures if f.node_id == asm.subs[i].node_id]
-        ctl = builder.AddNamedSystem(
-            f"sub{i}_attitude_controller", Px4AttitudeController(asm, i, fail_time=min(fail) if fail else None)
-        )
+        fails.append(min(fail) if fail else None)
+        ctl = builder.AddNamedSystem(f"sub{i}_attitude_controller", Px4AttitudeController(asm, i, float(t0[i])))
         if not external_setpoints:
             builder.Connect(att_demux.get_output_port(i), ctl.GetInputPort("attitude_setpoint"))
             builder.Connect(thr_demux.get_output_port(i), ctl.GetInputPort("thrust_setpoint"))
         builder.Connect(state_demux.get_output_port(i), ctl.GetInputPort("sub_state"))
-        builder.Connect(ctl.GetOutputPort("thrust"), thrust_mux.get_input_port(i))
-        builder.Connect(ctl.GetOutputPort("torque"), torque_mux.get_input_port(i))
+        builder.Connect(ctl.GetOutputPort("motor_command"), cmd_mux.get_input_port(i))
+        builder.Connect(ctl.GetOutputPort("allocation_saturated"), sat_mux.get_input_port(i))
         ctrls.append(ctl)
+    motors = builder.AddNamedSystem("motors", MotorDynamics(asm, t0, fails))
+    builder.Connect(cmd_mux.get_output_port(0), motors.GetInputPort("motor_command"))
+    thrust_demux = builder.AddNamedSystem("thrust_demux", Demultiplexer(n, 1))
+    builder.Connect(motors.GetOutputPort("thrust"), thrust_demux.get_input_port(0))
     return Actuation(
         attitude_command=None if external_setpoints else att_demux.get_input_port(0),
         thrust_command=None if external_setpoints else thr_demux.get_input_port(0),
-        thrust=thrust_mux.get_output_port(0),
-        torque=torque_mux.get_output_port(0),
+        thrust=motors.GetOutputPort("thrust"),
+        torque=motors.GetOutputPort("torque"),
         controllers=ctrls,
+        motors=motors,
+        motor_thrust=motors.GetOutputPort("motor_thrust"),
+        allocation_saturated=sat_mux.get_output_port(0),
+        thrust_demux=thrust_demux,
     )
 
 
@@ -169,8 +193,12 @@ def add_simulated_plant(
             "payload": payload,
             "sub_dynamics": subs,
             "sub_controllers": act.controllers,
+            "motors": act.motors,
+            "thrust_demux": act.thrust_demux,
             "disturbance": dist,
             "joint_stops": stops,
         },
         stop_torque=None if stops is None else stops.GetOutputPort("stop_torque"),
+        motor_thrust=act.motor_thrust,
+        allocation_saturated=act.allocation_saturated,
     )

@@ -90,13 +90,13 @@ class MpcController(LeafSystem):
         self.model = PayloadModel(assembly, cfg.dt, cfg.horizon)
         self.N = N = cfg.horizon
         self._m_t, self._M_t, self._g = assembly.m_t, assembly.M_t.copy(), assembly.gravity
-        self._Tmin, self._Tmax = assembly.thrust_min.copy(), assembly.thrust_max.copy()
+        self._Tmin, self._Tmax = assembly.planned_thrust_min.copy(), assembly.planned_thrust_max.copy()
         self.qp = LtvMpcQp(
             N,
             assembly.n,
             assembly.N_pinv,
             np.array([s.cone_half_angle for s in assembly.subs]),
-            assembly.thrust_max,
+            assembly.planned_thrust_max,
             warm_start=warm_start,
             max_iter=cfg.osqp_max_iter,
             eps=cfg.osqp_eps,

@@ -58,6 +58,10 @@ def _fmt_summary(s: dict) -> str:
             + ("" if s.get("physical", True) else "  NOT PHYSICAL: more than 1 deg past a joint's cone"),
         ),
         ("thrust commands out of limits (samples)", f"{s.get('thrust_saturation_samples', 0)}"),
+        (
+            "motors clipped (s), largest motor thrust (N)",
+            f"{s.get('motor_clip_s', 0.0):.2f}, {s.get('motor_thrust_max_N', 0.0):.2f}",
+        ),
         ("simulated / wall time (s)", f"{s['sim_time_s']:.2f} / {s['wall_time_s']:.2f}"),
         ("real-time factor", f"{s['realtime_factor']:.2f}"),
     ]

@@ -20,18 +20,29 @@ sub_aircraft_defaults:
   inertia: [0.017, 0.017, 0.030]    # kg m^2, about its COM, body FLU
   # Assumed: 4 motors of about 10 N each (2212-class motor, 10-inch prop, 4S). Table 1's
   # 1.50 kg payload capacity per quadrotor means about 30 N at hover with full load.
-  thrust_max: 40.0                  # N
-  thrust_min: 1.0                   # N, assumed idle thrust (PX4 keeps motors spinning when armed)
+  thrust_max: 40.0                  # N, the four motors at full thrust (4 x 10 N)
+  thrust_min: 1.0                   # N, the four at idle (PX4 keeps motors spinning when armed), assumed
+  # Motors and PX4's mixer (ava_drake.mixer): a quad-X with PX4's rotor order. Torque is what the motors make:
+  # a normalised roll/pitch torque of 1 (unsaturated) is 2 x 10 N x 0.225 m = 4.5 N m, yaw 4 x 10 N x 0.016 m
+  # = 0.64 N m; with airmode off full roll torque exists only near half collective (DESIGN.md section 5).
+  arm_length: 0.225                 # m, centre to rotor (F450: 450 mm diagonal)
+  # PX4's x500 Gazebo model (PX4/PX4-gazebo-models, models/x500/model.sdf): momentConstant 0.016 m and the
+  # rotor speed's time constants 0.0125 s up, 0.025 s down (its MulticopterMotorModel) - the same class of vehicle.
+  yaw_moment_coefficient: 0.016     # m, yaw moment per newton of thrust (CA_ROTORn_KM)
+  motor_time_constant_up: 0.0125    # s, rotor speed lag while speeding up
+  motor_time_constant_down: 0.025   # s, rotor speed lag while slowing down
+  # Assumed: the ESC/prop's thrust curve, rel_thrust = f x^2 + (1 - f) x, with PX4's THR_MDL_FAC tuned to it
+  # (attitude_controller.thr_mdl_fac), as PX4's tuning guide asks.
+  motor_thrust_curve: 0.3
+  # The payload allocators plan thrusts that leave PX4 20 % of its full roll/pitch torque at either end
+  # (airmode off): [thrust_max x (idle/full + 0.2/sqrt 2), thrust_max x (1 - 0.2/sqrt 2)] = [6.66, 34.34] N.
+  torque_reserve: 0.2
   cone_half_angle_deg: 55.0         # deg, Section 4.1: ball-joint range phi = 55 deg
   heading_deg: 0.0                  # deg, quadrotor yaw relative to the payload's (Remark 4, see allocator)
-  # PX4 torques are normalised (-1..1). Assumed scale: full roll/pitch = two motors on one
-  # side at 10 N, the others at 0, on 0.225 m arms at 45 deg: 2 * 10 * 0.225 * sin(45 deg)
-  # = 3.18 N m; full yaw = 4 motors * 10 N * 0.016 m drag-to-thrust ratio = 0.64 N m.
-  torque_scale: [3.18, 3.18, 0.64]  # N m per unit normalised torque, body x, y, z
   # The ball joint's stop (DESIGN.md section 8): a one-sided spring-damper couple past the cone.
   # Chosen, not measured (the paper gives no joint data): stiff enough that impacts stay within 1 deg
   # of the cone in every built-in scenario (measured with 400 N m/rad: up to 1.26 deg on sub-failure;
-  # 1000: 0.73 deg; 2000: 0.50 deg) and holds PX4's full roll torque (3.18 N m) at 0.09 deg past it;
+  # 1000: 0.73 deg; 2000: 0.50 deg) and holds PX4's full roll torque (4.5 N m) at 0.13 deg past it;
   # natural frequency sqrt(k / J_xx) = 343 rad/s, 0.67 rad per 1/512 s step, inside RK3's stability
   # region (|z| < 1.73 on the imaginary axis). Damped at zeta = 0.7 on the roll inertia:
   # c = 2 zeta sqrt(k J_xx) = 8.16.
@@ -58,7 +69,12 @@ attitude_controller:
   rate_d: [0.003, 0.003, 0.0]       # normalised torque per rad/s^2, MC_*RATE_D
   rate_ff: [0.0, 0.0, 0.0]          # normalised torque per rad/s, MC_*RATE_FF
   integrator_limit: [0.3, 0.3, 0.3] # normalised torque, MC_RR_INT_LIM etc.
-  dterm_cutoff_hz: 30.0             # Hz, IMU_DGYRO_CUTOFF (PX4 default 30 Hz)
+  # PX4 v1.14 defaults: 2nd-order Butterworth filters, run here at the rate loop's 512 Hz (PX4 filters at the
+  # raw gyro rate). The command computed from a gyro sample reaches the motors one rate period later (1/512 s).
+  gyro_cutoff_hz: 40.0              # Hz, IMU_GYRO_CUTOFF (40 Hz since v1.14; 30 Hz before)
+  dterm_cutoff_hz: 30.0             # Hz, IMU_DGYRO_CUTOFF
+  thr_mdl_fac: 0.3                  # THR_MDL_FAC (PX4 default 0; set to the motors' curve above)
+  airmode: disabled                 # MC_AIRMODE: disabled (PX4 default), roll_pitch, roll_pitch_yaw
 
 tlc:
   # Payload controller, PD-spectral gains (DESIGN.md section 4). The payload pushes through
@@ -71,6 +87,13 @@ tlc:
   omega_pos: 1.5                    # rad/s, omega_3: K_4 = omega_3^2
   zeta_pos: 1.0                     # zeta_3: K_3 = 2 zeta_3 omega_3
   omega_pos_integral: 0.5           # rad/s, integral pole on e_p (0 disables)
+  # Integral limits sized from the steady loads they must hold (both integrals stop growing while w_0d is clipped
+  # or the allocator saturates, see TlcController). Attitude: a COM 5 cm from where the controller believes it
+  # loads the platform with m_t g x 0.05 = 3.06 N m; held when K_2 w_0d = M_t omega_2 K_I1 int e_R = 3.06 N m,
+  # int e_R = 3.06 / (0.556 x 4.0 x 1.44) = 0.96 rad s about roll/pitch (M_t,xx = 0.556 kg m^2).
   attitude_integral_limit: 1.0      # rad s, per axis
-  position_integral_limit: 15.0     # m s, per axis: K_i * 15 = 6.5 m/s^2, enough for a 2.5 kg unknown load
+  # Position: the paper's flights carried an extra 2.5 kg the controller does not model: 2.5 x 9.81 / 6.24 =
+  # 3.93 m/s^2 for K_i int e_p, K_i = omega_i omega_3^2 = 0.5 x 1.5^2 = 1.125 /s^3; with 25 % headroom
+  # K_i x 4.4 = 4.95 m/s^2.
+  position_integral_limit: 4.4      # m s, per axis
   angular_rate_limit: 1.5           # rad/s, per axis, on omega_0d

@@ -3,6 +3,7 @@
 from .allocator import PseudoInverseAllocator
 from .disturbance import DisturbanceSource
 from .joint_stops import JointStops
+from .motors import MotorDynamics
 from .plant import PayloadDynamics, SubAircraftAttitudeDynamics
 from .px4 import Px4AttitudeController
 from .recorder import FlightRecorder
@@ -19,6 +20,7 @@ __all__ = [
     "ReferenceSource",
     "DisturbanceSource",
     "JointStops",
+    "MotorDynamics",
     "PayloadStateSensor",
     "FlightRecorder",
 ]

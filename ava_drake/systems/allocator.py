@@ -49,6 +49,16 @@ def apply_held(
         T[i], Y[i], q[i] = held[i], Y_held[i], level_setpoint(R_WP, headings[i])
 
 
+def outside_limits(Y_P: np.ndarray, lo: np.ndarray, hi: np.ndarray, cos_cone: np.ndarray, avail) -> bool:
+    """True if a working sub-aircraft's thrust vector Y_i (F1, N) is outside [lo, hi] N or past its cone
+    (angle from the platform normal, which is z of F1): what the payload controller's integrals must not push."""
+    T = np.linalg.norm(Y_P, axis=1)
+    live = np.ones(len(T), bool) if avail is None else np.asarray(avail) > 0.5
+    tol = 1e-6 * np.maximum(hi, 1.0)
+    out = (T > hi + tol) | (T < lo - tol) | (Y_P[:, 2] < cos_cone * T - tol)
+    return bool(np.any(out & live))
+
+
 def thrust_vectors_to_setpoints(
     Y_P: np.ndarray, R_WP: np.ndarray, headings: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -97,6 +107,7 @@ class PseudoInverseAllocator(LeafSystem):
         - thrust_command
         - attitude_command
         - thrust_vectors
+        - allocation_saturated
 
     ``Ȳ = N⁺ u_0d`` (eq. 26; N⁺ is the Moore-Penrose pseudo-inverse, DESIGN §3), then
     ``T_i = |Ȳ_i|`` and ``R̄_i e3 = R_0 Ȳ_i / T_i`` in world (eq. 27); the yaw of each
@@ -117,6 +128,8 @@ class PseudoInverseAllocator(LeafSystem):
       - ``thrust_command`` (n): T_i, N.
       - ``attitude_command`` (4n): q_WB_d of each sub-aircraft, (w, x, y, z) each.
       - ``thrust_vectors`` (3n): Ȳ_i in F1, N.
+      - ``allocation_saturated`` (1): 1 when a working sub-aircraft's Ȳ_i is outside its planned thrust range
+        (``SubAircraft.planned_thrust_min``/``max``) or past its cone, so its PX4 cannot give it; else 0.
     """
 
     def __init__(self, assembly: Assembly):
@@ -135,6 +148,16 @@ class PseudoInverseAllocator(LeafSystem):
         self.DeclareVectorOutputPort("thrust_command", self._n, self._calc_thrust)
         self.DeclareVectorOutputPort("attitude_command", 4 * self._n, self._calc_attitude)
         self.DeclareVectorOutputPort("thrust_vectors", 3 * self._n, self._calc_Y)
+        self._lim = (
+            assembly.planned_thrust_min,
+            assembly.planned_thrust_max,
+            np.cos([s.cone_half_angle for s in assembly.subs]),
+        )
+        self.DeclareVectorOutputPort("allocation_saturated", 1, self._calc_saturated)
+
+    def _calc_saturated(self, context, output):
+        avail = self._avail_port.Eval(context) if self._avail_port.HasValue(context) else None
+        output.SetFromVector([float(outside_limits(self._setpoints(context)[2], *self._lim, avail))])
 
     def _pinv(self, avail: np.ndarray | None) -> np.ndarray:
         if avail is None or np.all(avail > 0.5):
@@ -206,6 +229,8 @@ class BoundedAllocator(LeafSystem):
         - thrust_command
         - attitude_command
         - thrust_vectors
+        - allocation_status
+        - allocation_saturated
 
     Solves, every time its output is needed, the QP (OSQP, set up once; only q and the bounds
     change)
@@ -242,7 +267,9 @@ class BoundedAllocator(LeafSystem):
 
     Output ports: ``thrust_command`` (n, N), ``attitude_command`` (4n), ``thrust_vectors`` (3n, N, F1),
     as :class:`PseudoInverseAllocator`; ``allocation_status`` (2): OSQP's ``status_val`` (1 = solved)
-    and 1 when the pseudo-inverse was used instead (0 otherwise).
+    and 1 when the pseudo-inverse was used instead (0 otherwise); ``allocation_saturated`` (1): 1 when the limits
+    keep the wrench from being met (the achieved N Y differs from u_0d by more than 1e-3 relative, in the W norm),
+    or the pseudo-inverse fallback is outside them; else 0.
     """
 
     def __init__(
@@ -264,7 +291,7 @@ class BoundedAllocator(LeafSystem):
         rows, lo, hi, tmin_rows = [], [], [], []
         for i, s in enumerate(assembly.subs):
             # the margin (rad) leaves room for the PX4 loop's overshoot on the way to a commanded tilt
-            poly = thrust_polytope(s.thrust_max, s.cone_half_angle - cone_margin)
+            poly = thrust_polytope(s.planned_thrust_max, s.cone_half_angle - cone_margin)
             for a in poly:
                 r = np.zeros(3 * n)
                 r[3 * i : 3 * i + 3] = a[:3]
@@ -275,7 +302,7 @@ class BoundedAllocator(LeafSystem):
             r[3 * i + 2] = 1.0
             tmin_rows.append(len(rows))
             rows.append(r)
-            lo.append(s.thrust_min)
+            lo.append(s.planned_thrust_min)
             hi.append(np.inf)
         self._n_limit_rows = len(rows)
         self._tmin_rows = tmin_rows
@@ -283,8 +310,8 @@ class BoundedAllocator(LeafSystem):
         A = np.array(rows)
         self._lo = np.concatenate([lo, np.full(3 * n, -np.inf)])
         self._hi = np.concatenate([hi, np.full(3 * n, np.inf)])
-        self._thrust_min = np.array([s.thrust_min for s in assembly.subs])
-        self._thrust_max = np.array([s.thrust_max for s in assembly.subs])
+        self._thrust_min = np.array([s.planned_thrust_min for s in assembly.subs])
+        self._thrust_max = np.array([s.planned_thrust_max for s in assembly.subs])
         self._solver = osqp.OSQP()
         self._solver.setup(
             sp.csc_matrix(np.triu(P)), np.zeros(3 * n), sp.csc_matrix(A), self._lo.copy(), self._hi.copy(),
@@ -307,6 +334,8 @@ class BoundedAllocator(LeafSystem):
             "thrust_vectors", 3 * n, lambda c, o: o.SetFromVector(self._setpoints(c)[2].reshape(-1))
         )
         self.DeclareVectorOutputPort("allocation_status", 2, lambda c, o: o.SetFromVector(self._setpoints(c)[3]))
+        self.DeclareVectorOutputPort("allocation_saturated", 1, lambda c, o: o.SetFromVector(self._setpoints(c)[4]))
+        self._cos_cone = np.cos([s.cone_half_angle for s in assembly.subs])
 
     def _pinv(self, avail: np.ndarray) -> np.ndarray:
         return active_pinv(self._N, avail, self._pinv_cache)
@@ -353,6 +382,11 @@ class BoundedAllocator(LeafSystem):
                 u = u - u_held
             result = self.solve(u, avail)
             Y_P = result.Y
+            if result.fallback:
+                sat = outside_limits(Y_P, self._thrust_min, self._thrust_max, self._cos_cone, avail)
+            else:
+                r = self._N @ Y_P.reshape(-1) - u
+                sat = float(r @ self._W @ r) > 1e-6 * max(float(u @ self._W @ u), 1.0)
             T, R_WB_d = thrust_vectors_to_setpoints(Y_P, R_WP, self._headings)
             # OSQP meets the polytope to its tolerance (1e-5): keep the magnitudes exactly inside the limits
             T = np.where(avail > 0.5, np.clip(T, self._thrust_min, self._thrust_max), 0.0)
@@ -360,5 +394,5 @@ class BoundedAllocator(LeafSystem):
             if holding:
                 apply_held(T, q_WB_d, Y_P, held, Y_held, R_WP, self._headings)
             status = np.array([result.status_value, float(result.fallback)])
-            self._memo_key, self._memo = key, (T, q_WB_d, Y_P, status)
+            self._memo_key, self._memo = key, (T, q_WB_d, Y_P, status, np.array([float(sat)]))
         return self._memo

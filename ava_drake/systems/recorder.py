@@ -30,6 +30,8 @@ class FlightRecorder(Diagram):
         - wrench_command
         - thrust_command
         - stop_torque
+        - motor_thrust
+        - allocation_saturated
 
     Drake publishes at t_k *before* the discrete updates due at t_k, so a held value read
     at t_k+1 is exactly the one applied over [t_k, t_k+1). :meth:`log` pairs each state
@@ -47,6 +49,9 @@ class FlightRecorder(Diagram):
         logged as sampled at t_k, so ``thrust[k] == clip(thrust_command[k])``).
       - ``stop_torque`` (3n): the joint stops' couple on each quadrotor, N·m, world frame (a function
         of the state: logged as sampled at t_k; zeros from a plant without stops).
+      - ``motor_thrust`` (4n): each motor's thrust, N (held: the one applied over [t_k, t_k+1)).
+      - ``allocation_saturated`` (n): 1 while that PX4's allocation clipped its motors (torque setpoint not met;
+        held: the allocation whose commands the motors follow over [t_k+1, t_k+2), as PX4 computed it at t_k).
     """
 
     def __init__(self, n: int, period: float):
@@ -62,6 +67,8 @@ class FlightRecorder(Diagram):
             "wrench_command": 6,
             "thrust_command": n,
             "stop_torque": 3 * n,
+            "motor_thrust": 4 * n,
+            "allocation_saturated": n,
         }
         b = DiagramBuilder()
         mux = b.AddNamedSystem("samples_mux", Multiplexer(list(self._sizes.values())))
@@ -95,7 +102,10 @@ class FlightRecorder(Diagram):
         subs = rows["sub_states"][:K].reshape(K, n, SUB_STATE_SIZE)
         ref = rows["reference"][:K]
         # held (discrete) values: the one read at t_k+1 is the one applied over [t_k, t_k+1)
-        held = {k: rows[k][1 : K + 1] for k in ("thrust", "torque", "wrench_command")}
+        held = {
+            k: rows[k][1 : K + 1]
+            for k in ("thrust", "torque", "wrench_command", "motor_thrust", "allocation_saturated")
+        }
         # the allocator is direct feedthrough: what the PX4 loop sampled at t_k is what we read at t_k
         held["thrust_command"] = rows["thrust_command"][:K]
         stop_torque = rows["stop_torque"][:K].reshape(K, n, 3)
@@ -123,4 +133,6 @@ class FlightRecorder(Diagram):
             "w0_ref": ref[:, 13:16],
             "tilt": np.arccos(np.clip(cos_tilt, -1.0, 1.0)),
             "stop_torque": stop_torque,
+            "motor_thrust": held["motor_thrust"].reshape(K, n, 4),
+            "allocation_saturated": held["allocation_saturated"],
         }

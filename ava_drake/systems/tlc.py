@@ -25,6 +25,7 @@ class TlcController(LeafSystem):
         input_ports:
         - payload_state
         - reference
+        - allocation_saturated (optional)
         output_ports:
         - wrench_command
         - angular_velocity_command
@@ -41,13 +42,17 @@ class TlcController(LeafSystem):
     - position (eq. 25 in z-up): ``F_0d = m_t R_0ᵀ(p̈_d − K_3 ė_p − K_4 e_p − K_i ∫e_p + g e3)``.
 
     Gains are "PD-spectral" (DESIGN §4): K_P1 = 2ζ₁ω₁, K_I1 = ω₁², K_2 = M_t ω₂; the
-    position poles are (s + ω_i)(s² + 2ζ₃ω₃ s + ω₃²). Integrals are clamped (anti-windup)
-    and ``w_0d`` is limited per axis to ``angular_rate_limit``. The model (m_t, M_t) is the
+    position poles are (s + ω_i)(s² + 2ζ₃ω₃ s + ω₃²). ``w_0d`` is limited per axis to
+    ``angular_rate_limit``. Anti-windup: both integrals are clamped (limits sized in the assembly file); an axis of
+    ∫e_R stops integrating while its w_0d is clipped, and both integrals stop while the allocator reports that
+    the limits keep the wrench from being met (``allocation_saturated``). The model (m_t, M_t) is the
     controller's own copy of the assembly, which may differ from the plant's.
 
     Input ports:
       - ``payload_state`` (13): measured payload state (``ava_drake.state``), required.
       - ``reference`` (19): desired motion (``ava_drake.state``), required.
+      - ``allocation_saturated`` (1): 1 while the allocator cannot meet the wrench within the limits (read at each
+        update, for the held wrench), optional (0).
 
     Output ports:
       - ``wrench_command`` (6): u_0d = (F_0d in N, tau_0d in N·m), both in F1, held between updates.
@@ -80,6 +85,7 @@ class TlcController(LeafSystem):
         self._stats = declare_statistics(self)  # steps and wall time per update, in the Context
         self._state_port = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
         self._ref_port = self.DeclareVectorInputPort("reference", REFERENCE_SIZE)
+        self._sat_port = self.DeclareVectorInputPort("allocation_saturated", 1)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         # At initialization, hold the first command (integrals untouched) so that nothing
         # downstream ever sees an all-zero wrench before the first periodic update.
@@ -89,8 +95,12 @@ class TlcController(LeafSystem):
         )
         self.DeclareVectorOutputPort("angular_velocity_command", 3, self._calc_w0d)
 
-    def compute(self, x: np.ndarray, ref: np.ndarray, int_R: np.ndarray, int_p: np.ndarray, dt: float):
+    def compute(
+        self, x: np.ndarray, ref: np.ndarray, int_R: np.ndarray, int_p: np.ndarray, dt: float, saturated: bool = False
+    ):
         """One control step; returns (wrench, w_0d, new ∫e_R, new ∫e_p). Pure function.
+
+        ``saturated``: the allocator could not meet the last wrench within the limits; no integral grows.
 
         Names (``docs/glossary.md``): ``R_WP`` = R_0, ``w_WP_P`` = w_0 (rad/s, F1), ``R_WD`` = R_d,
         ``w_WD_D`` = w_d and ``alpha_WD_D`` = α_d (desired frame D), ``R_PD`` = R_0ᵀR_d,
@@ -105,7 +115,8 @@ class TlcController(LeafSystem):
         # --- position, eq. (25) in z-up
         e_p = x[P] - ref[REF_P]  # p_WC_W − p_d
         e_v = x[V] - ref[REF_V]  # v_WC_W − v_d
-        int_p = np.clip(int_p + e_p * dt, -self._int_p_lim, self._int_p_lim)
+        if not saturated:
+            int_p = np.clip(int_p + e_p * dt, -self._int_p_lim, self._int_p_lim)
         a_WC_W_cmd = ref[REF_A] - self._K3 * e_v - self._K4 * e_p - self._Ki * int_p
         a_WC_W_cmd[2] += self._grav
         f_C_P = self._m_t * (R_WP.T @ a_WC_W_cmd)
@@ -113,8 +124,11 @@ class TlcController(LeafSystem):
         R_PD = R_WP.T @ R_WD  # R_0ᵀ R_d
         R_DP = R_PD.T
         e_R = 0.5 * vee(R_DP - R_DP.T)
-        int_R = np.clip(int_R + e_R * dt, -self._int_R_lim, self._int_R_lim)
         w_WD_P = R_PD @ w_WD_D  # w̄_0
+        # conditional integration: an axis whose w_0d (with the integral so far) is clipped holds its integral
+        grow = np.abs(w_WD_P - self._K_I1 * int_R - self._K_P1 * e_R) < self._w_lim
+        if not saturated and grow.any():
+            int_R = np.where(grow, np.clip(int_R + e_R * dt, -self._int_R_lim, self._int_R_lim), int_R)
         w_tilde = -self._K_I1 * int_R - self._K_P1 * e_R
         w_WP_P_cmd = np.clip(w_WD_P + w_tilde, -self._w_lim, self._w_lim)  # w_0d
         # analytic derivative of w_0d (in F1)
@@ -141,8 +155,9 @@ class TlcController(LeafSystem):
 
     def _step(self, context, discrete_state, dt: float):
         s = context.get_discrete_state(self._xd).get_value().copy()
+        sat = self._sat_port.HasValue(context) and self._sat_port.Eval(context)[0] > 0.5
         wrench, _, int_R, int_p = self.compute(
-            self._state_port.Eval(context), self._ref_port.Eval(context), s[_INT_R], s[_INT_P], dt
+            self._state_port.Eval(context), self._ref_port.Eval(context), s[_INT_R], s[_INT_P], dt, sat
         )
         s[_WRENCH] = wrench
         s[_INT_R] = int_R

@@ -5,4 +5,4 @@ base: quad4.yaml                   # relative to this file
 name: quad4-ft
 description: quad4 with 52 N quadrotors (fault-tolerant to one loss)
 sub_aircraft_defaults:
-  thrust_max: 52.0                  # N, assumed: 4 motors x 13 N
+  thrust_max: 52.0                  # N, assumed: 4 motors x 13 N (a 4S/12-inch class)
