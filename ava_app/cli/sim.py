@@ -29,6 +29,13 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--assembly", default="prototype", help="built-in name or YAML file (default: prototype)")
     p.add_argument("--scenario", default="hover", help="built-in name or YAML file (default: hover)")
     p.add_argument("--controller", default="tlc", choices=sorted(CONTROLLERS), help="payload controller")
+    p.add_argument(
+        "--plant",
+        default="sim",
+        choices=["sim", "multibody"],
+        help="the reduced plant, eqs. 1-5 (sim, default), or the assembly as a Drake MultibodyPlant (multibody:"
+        " the assembly's joint_offset and joint_damping apply)",
+    )
     p.add_argument("--allocator", default="pinv", choices=["pinv", "bounded"], help="wrench allocation (default pinv)")
     p.add_argument("--duration", type=positive_float, help="simulated time, s (default: the scenario's)")
     p.add_argument("--log", type=Path, metavar="OUT.npz", help="write the log (.npz)")
@@ -104,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
             assembly,
             scenario,
             args.controller,
+            args.plant,
             meshcat=meshcat,
             realtime_rate=1.0 if args.meshcat else 0.0,
             progress=progress,
@@ -113,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
 
-    print(f"{assembly.name} / {scenario.name} / {args.controller}: {result.message}")
+    plant = "" if args.plant == "sim" else f" / plant {args.plant}"
+    print(f"{assembly.name} / {scenario.name} / {args.controller}{plant}: {result.message}")
     if result.log:
         print(_fmt_summary(result.summary))
     if args.log:
