@@ -38,9 +38,7 @@ from pydrake.multibody.math import SpatialForce, SpatialVelocity
 from pydrake.multibody.plant import (
     ExternallyAppliedSpatialForce,
     ExternallyAppliedSpatialForceMultiplexer,
-    MultibodyPlant,
 )
-from pydrake.multibody.tree import BallRpyJoint, FixedOffsetFrame, RotationalInertia, SpatialInertia
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import (
     BasicVector,
@@ -56,6 +54,7 @@ from ava_drake.rotations import quat_to_rotmat, rotmat_to_quat
 from ava_drake.state import SUB_Q, SUB_W, P, Q, V, W, payload_state, sub_state
 from ava_drake.systems.joint_stops import JointStops, stop_couples
 from ava_drake.systems.plant import PayloadDynamics, SubAircraftAttitudeDynamics
+from diagrams.multibody_plant import add_assembly_multibody_plant
 
 ROOT = Path(__file__).parents[1]
 ASSEMBLY_SPECS = {
@@ -443,39 +442,26 @@ class MultibodyStops(StopWitnesses, LeafSystem):
         output.set_value(forces)
 
 
-def _rotational_inertia(I: np.ndarray) -> RotationalInertia:
-    return RotationalInertia(I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])
-
-
 def run_multibody(
     assembly: Assembly, seed: int = SEED, stops: bool = False, times=SAMPLE_TIMES, witnesses: bool = True
 ) -> dict[str, np.ndarray]:
     """Simulate the MultibodyPlant of the assembly; the samples in the reduced plant's quantities.
 
+    The plant is ``diagrams.multibody_plant``'s (the one ``plant="multibody"`` flies), built by
+    ``add_assembly_multibody_plant`` and started by ``MultibodyAssembly.set_state`` from the reduced plant's
+    initial states; the forces on it are this test's own (:class:`ThrustAndTorque`, :class:`MultibodyStops`).
+
     ``stops``: with the joint stops (:class:`MultibodyStops`) and driven by :class:`StopExcitation`;
     the samples then also hold each quadrotor's ``tilt`` from the platform normal (rad) and its
     stop ``couple`` (N m, world).
     """
+    # eqs. (1)-(3) are exact only for joints at the COMs without friction (the multibody plant models both)
+    assert all(not s.joint_offset.any() and s.joint_damping == 0.0 for s in assembly.subs), assembly.name
     exc = (StopExcitation if stops else Excitation)(assembly, seed)
     ic = InitialConditions(assembly, seed)
     builder = DiagramBuilder()
-    plant = builder.AddSystem(MultibodyPlant(time_step=0.0))
-    plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, -assembly.gravity])
-    payload = plant.AddRigidBody(
-        "payload",
-        SpatialInertia.MakeFromCentralInertia(
-            assembly.payload_mass, np.zeros(3), _rotational_inertia(assembly.payload_inertia)
-        ),
-    )
-    bodies, joints = [], []
-    for i, sub in enumerate(assembly.subs):
-        body = plant.AddRigidBody(
-            sub.name, SpatialInertia.MakeFromCentralInertia(sub.mass, np.zeros(3), _rotational_inertia(sub.inertia))
-        )
-        F = plant.AddFrame(FixedOffsetFrame(f"joint_{i}", payload.body_frame(), RigidTransform(sub.h_P)))
-        joints.append(plant.AddJoint(BallRpyJoint(f"ball_{i}", F, body.body_frame())))
-        bodies.append(body)
-    plant.Finalize()
+    mb = add_assembly_multibody_plant(builder, assembly)
+    plant, payload, bodies, joints = mb.plant, mb.payload, mb.bodies, mb.joints
     assert plant.num_positions() == 7 + 3 * assembly.n and plant.num_velocities() == 6 + 3 * assembly.n
 
     forces = builder.AddSystem(ThrustAndTorque(bodies, exc))
@@ -496,12 +482,7 @@ def run_multibody(
 
     sim = Simulator(diagram)
     ctx = plant.GetMyMutableContextFromRoot(sim.get_mutable_context())
-    plant.SetFreeBodyPose(ctx, payload, RigidTransform(ic.R_WP, ic.p_WPo))
-    plant.SetFreeBodySpatialVelocity(ctx, payload, SpatialVelocity(w=ic.w_WP_W, v=ic.v_WPo))
-    R_PW = ic.R_WP.inverse().matrix()
-    for i, joint in enumerate(joints):
-        joint.set_angles(ctx, RollPitchYaw(ic.R_PB[i]).vector())
-        joint.set_angular_velocity(ctx, R_PW @ (ic.w_WB_W[i] - ic.w_WP_W))  # w_FM_F, F parallel to P
+    mb.set_state(ctx, ic.reduced_payload_state(), [ic.reduced_sub_state(i) for i in range(assembly.n)])
     (_configure_stops if stops else _configure_tight)(sim)
 
     def read(root):
