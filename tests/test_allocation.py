@@ -110,18 +110,19 @@ def test_aggressive_manoeuvre_pinv_presses_the_stops_and_completes_bounded_never
 def test_control_margin_sees_what_rank_misses():
     """rank(N) = 6 after a loss is not enough: the planar square (quad4-ft) keeps rank 6 but cannot even hover
     within its limits once a corner is lost (its COM sits on the edge of the triangle left); the tetrahedron
-    (tetra4) keeps a margin of about a fifth of its weight in every direction after losing any one vehicle."""
+    (tetra4, planning with a 15 % torque reserve) keeps a margin of 8.9 % of its weight in every direction after
+    losing any one vehicle. Margins within the planned thrust limits (measured: 0.426 and 0.653 with all four)."""
     from ava_drake.limits import control_margin
     from ava_drake.reliability import tolerated_failures
 
     square = load_assembly(str(ASSEMBLIES / "quad4-ft.yaml"))
     tetra = load_assembly(str(ASSEMBLIES / "tetra4.yaml"))
     for asm in (square, tetra):
-        assert control_margin(asm).min() > 0.6  # all vehicles: hover with plenty to spare
+        assert control_margin(asm).min() > 0.4  # all vehicles: hover with plenty to spare
     for i in range(4):
         lost = np.where(np.arange(4) == i, 0.0, 1.0)
         assert control_margin(square, lost).min() < 0.0
-        assert control_margin(tetra, lost).min() > 0.2
+        assert control_margin(tetra, lost).min() > 0.08
     assert tolerated_failures(square, "rank") == 1 and tolerated_failures(square) == 0
     assert tolerated_failures(tetra) == 1
     # a margin is a real capability: push the hover wrench by the margin along +tau_x and the QP meets it
@@ -521,11 +522,11 @@ def test_lost_node_without_hold_gets_nothing_and_setpoints_follow_the_inputs(kin
     assert T[2] == 0.0 or kind == "pinv" and T[2] < 1e-9
     np.testing.assert_allclose(asm.N @ Y.ravel(), u, atol=tol)
     if kind == "bounded":
-        assert np.all(T[[0, 1, 3]] >= asm.thrust_min[[0, 1, 3]]) and np.all(T <= asm.thrust_max)
+        assert np.all(T[[0, 1, 3]] >= asm.planned_thrust_min[[0, 1, 3]]) and np.all(T <= asm.planned_thrust_max)
     alloc.GetInputPort("sub_available").FixValue(ctx, [1.0, 0.0, 1.0, 1.0])  # availability alone changes
     np.testing.assert_allclose(alloc.GetOutputPort("thrust_vectors").Eval(ctx)[3:6], 0.0, atol=1e-4)
     alloc.GetInputPort("sub_available").FixValue(ctx, [1.0, 1.0, 0.0, 1.0])
-    u2 = u + np.array([0.0, 0.0, 5.0, 0.0, 0.0, 0.0])
+    u2 = u - np.array([0.0, 0.0, 5.0, 0.0, 0.0, 0.0])  # (5 N more would pass the planned thrust limits)
     alloc.GetInputPort("wrench_command").FixValue(ctx, u2)
     np.testing.assert_allclose(asm.N @ alloc.GetOutputPort("thrust_vectors").Eval(ctx), u2, atol=tol)
     x2 = x.copy()
@@ -576,13 +577,15 @@ def test_bounded_allocation_is_a_pure_function_of_its_inputs():
 
 def test_bounded_hover_is_the_even_split_and_saturated_magnitudes_are_clipped_exactly():
     """Hover: the ε‖Y‖² term picks the minimum-norm member of the null space, the even vertical split
-    m_t g / 3 = 20.4048 N (the start, N⁺ u, is that split already). Infeasible wrenches through the ports:
-    125 N up asks more than 3 × 40 N (OSQP returns 39.9999997 N per vehicle from its start at 41.67 N; a
-    value past 40 N would be clipped to exactly 40 N); a 20 N·m roll torque drives one vehicle to T_min
-    (OSQP returns 1.00002 N, within its tolerance above T_min; a value below would be clipped to exactly
-    1 N). A lateral 95 N stays inside the
-    polytope inscribed in the 55 - 2 deg cone (measured 48.97 deg; with the margin added instead: 53.13 deg)."""
+    m_t g / 3 = 20.4048 N (the start, N⁺ u, is that split already). Infeasible wrenches through the ports, against
+    the planned limits (40 N less the 20 % torque reserve: 40 (1 − 0.2/√2) = 34.3431 N; idle 1/40 plus the
+    reserve: 40 (0.025 + 0.2/√2) = 6.6569 N): 125 N up asks more than 3 × 34.3431 N (OSQP returns within 1e-4
+    below the limit; a value past it would be clipped to exactly the limit); a 20 N·m roll torque drives one
+    vehicle to the planned T_min (within OSQP's tolerance above it; below it would be clipped to exactly it).
+    A lateral 95 N stays inside the polytope inscribed in the 55 - 2 deg cone."""
     W = ASM.m_t * ASM.gravity
+    t_hi, t_lo = 40.0 * (1 - 0.2 / np.sqrt(2)), 40.0 * (0.025 + 0.2 / np.sqrt(2))
+    np.testing.assert_allclose([ASM.planned_thrust_max[0], ASM.planned_thrust_min[0]], [t_hi, t_lo], rtol=1e-12)
     alloc = BoundedAllocator(ASM)
     Y = alloc.allocate_vectors(np.array([0.0, 0.0, W, 0.0, 0.0, 0.0]))
     np.testing.assert_allclose(Y, np.tile([0.0, 0.0, W / 3], (3, 1)), atol=1e-4)
@@ -592,10 +595,13 @@ def test_bounded_hover_is_the_even_split_and_saturated_magnitudes_are_clipped_ex
     alloc.GetInputPort("payload_state").FixValue(ctx, np.r_[0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, np.zeros(6)])
     alloc.GetInputPort("wrench_command").FixValue(ctx, [0.0, 0.0, 125.0, 0.0, 0.0, 0.0])
     T = alloc.GetOutputPort("thrust_command").Eval(ctx)
-    assert T.max() <= 40.0 and np.all(T > 40.0 - 1e-4)
+    assert T.max() <= t_hi and np.all(T > t_hi - 1e-4)
+    assert alloc.GetOutputPort("allocation_saturated").Eval(ctx)[0] == 1.0  # the wrench is not met
     alloc.GetInputPort("wrench_command").FixValue(ctx, [0.0, 0.0, 61.2, 20.0, 0.0, 0.0])
     T = alloc.GetOutputPort("thrust_command").Eval(ctx)
-    assert 1.0 <= T.min() < 1.0 + 1e-4 and T.max() <= 40.0
+    assert t_lo <= T.min() < t_lo + 1e-4 and T.max() <= t_hi
+    alloc.GetInputPort("wrench_command").FixValue(ctx, [0.0, 0.0, W, 0.0, 0.0, 0.0])
+    assert alloc.GetOutputPort("allocation_saturated").Eval(ctx)[0] == 0.0  # hover is met exactly
 
 
 def test_pinv_cache_keeps_one_inverse_per_availability():

@@ -24,10 +24,12 @@ CONE = math.radians(55.0)
 K, C = 2000.0, 8.16  # N·m/rad, N·m·s/rad: the prototype's (ava_drake/assemblies/prototype.yaml)
 
 
-def test_the_prototype_stop_holds_full_px4_torque_within_a_tenth_of_a_degree_and_is_stable_at_the_step():
+def test_the_prototype_stop_holds_full_px4_torque_within_0_13_degree_and_is_stable_at_the_step():
     s = ASM.subs[0]
     assert (s.stop_stiffness, s.stop_damping) == (K, C)
-    assert math.degrees(max(s.torque_scale[:2]) / s.stop_stiffness) < 0.1  # 3.18 N·m at 0.091°
+    # PX4's full roll torque from the motors: 2 x 10 N x 0.225 m = 4.5 N·m, held at 4.5 / 2000 rad = 0.129°
+    assert s.torque_scale[0] == pytest.approx(4.5, rel=1e-12)
+    assert math.degrees(max(s.torque_scale[:2]) / s.stop_stiffness) < 0.13
     omega = math.sqrt(K / s.inertia[0, 0])  # rad/s, the stop's natural frequency on the roll inertia
     assert omega * ASM.px4.rate_period < 0.7 < math.sqrt(3)  # RK3's imaginary-axis stability limit is √3
     assert C == pytest.approx(2 * 0.7 * math.sqrt(K * s.inertia[0, 0]), abs=0.01)
@@ -172,9 +174,10 @@ def test_no_quadrotor_passes_its_cone_by_more_than_a_degree(scenario):
 
 
 def test_an_assembly_that_cannot_hover_with_margin_is_refused_with_its_numbers():
-    """5 N motors (20 N a quadrotor, 60 N for 61.2 N of weight), or joints that leave the COM outside them."""
+    """5 N motors (20 N a quadrotor; planned with the 20 % torque reserve 20 (1 − 0.2/√2) = 17.17 N, 51.5 N for
+    61.2 N of weight), or joints that leave the COM outside them."""
     weak = {"base": "prototype", "sub_aircraft_defaults": {"thrust_max": 20.0}}
-    with pytest.raises(AssemblyError, match=r"sums to 60\.0 N, below 1\.1 x the weight 61\.2 N \(m_t = 6\.24 kg\)"):
+    with pytest.raises(AssemblyError, match=r"sum to 51\.5 N, below 1\.1 x the weight 61\.2 N \(m_t = 6\.24 kg\)"):
         load_assembly(weak)
     lopsided = {"base": "prototype", "sub_aircraft": [
         {"name": "a", "node_id": 1, "position": [0.45, 0.0, 0.0]},
@@ -183,5 +186,7 @@ def test_an_assembly_that_cannot_hover_with_margin_is_refused_with_its_numbers()
     ]}  # fmt: skip
     with pytest.raises(AssemblyError, match=r"hover wrench is out of reach .*\(control margin at hover unreachable"):
         load_assembly(lopsided)
-    # 24 N quadrotors (72 N for 61.2 N) still hover with margin: the MPC tests' weak assembly
-    assert load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_max": 24.0}}).n == 3
+    # 28 N quadrotors (planned 24.04 N each, 72.1 N for 61.2 N) still hover with margin: the MPC tests' weak assembly
+    assert load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_max": 28.0}}).n == 3
+    with pytest.raises(AssemblyError, match=r"sum to 61\.8 N"):  # 24 N ones (planned 20.6 N) no longer do
+        load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_max": 24.0}})

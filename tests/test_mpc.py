@@ -185,8 +185,9 @@ def _spy(monkeypatch: pytest.MonkeyPatch, ctrl: MpcController) -> dict[str, np.n
 
 
 def _saturating_problem():
-    """A weak assembly (T_max = 24 N, hover at 20.4 N) 4 m from its target: the thrust limits are active."""
-    weak = load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_max": 24.0}})
+    """A weak assembly (thrust_max 28 N, planned 24.04 N; hover at 20.4 N) 4 m from its target: the thrust limits
+    are active."""
+    weak = load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_max": 28.0}})
     sc = load_scenario({"base": "hover", "reference": {"position": {"center": [3.0, -2.0, 3.0]}}})
     return weak, sc
 
@@ -312,10 +313,11 @@ def test_thrust_and_cone_limits_hold_on_the_allocators_thrust_vectors():
         u = drv.step(k / 64, x)  # whether solved or a fallback, u is what the allocator receives
         T, tilt = _thrust_vectors(weak, u[None])
         tol = 1e-3  # OSQP's eps = 1e-4 on the constraint residual, in N
-        assert np.all(T <= 24.0 + tol), (k, T)  # inside the inscribed polytope, hence inside the ball
-        assert np.all(T >= weak.thrust_min[0] - tol)
+        t_hi = weak.planned_thrust_max[0]  # 28 (1 − 0.2/√2) = 24.04 N
+        assert np.all(T <= t_hi + tol), (k, T)  # inside the inscribed polytope, hence inside the ball
+        assert np.all(T >= weak.planned_thrust_min[0] - tol)
         assert np.all(tilt <= 55.0 + 1e-3)
-        saturated += int(np.any(T > 0.9 * 24.0))
+        saturated += int(np.any(T > 0.9 * t_hi))
     assert saturated > 20  # the limit was active: the test exercised it
     assert T_hover < 24.0
     # the first, far-from-nominal QPs may need more than osqp_max_iter: they fall back, are counted,
@@ -331,8 +333,9 @@ def test_thrust_and_cone_limits_hold_on_the_allocators_thrust_vectors():
         # 10.9 m below: the position loop asks ~ w^2 e = 2.25 * 10.9 = 24 m/s^2 down, more than gravity, so
         # every quadrotor idles at T_min; the remaining horizontal error tilts them to the cone edge
         ("T_min", 40.0, [0.0, 0.0, -10.0], 12),  # measured: 22 of 24 constrained entries at T_min
-        # 12 m up with T_max = 24 N (hover 20.4 N): full thrust, straight up (the polytope's pole is T_max e3)
-        ("T_max", 24.0, [0.0, 0.0, 13.0], 5),  # measured: 10 of 24 at T_max
+        # 12 m up with thrust_max = 28 N (planned 24.04 N, hover 20.4 N): full planned thrust, straight up (the
+        # polytope's pole is T_max e3)
+        ("T_max", 28.0, [0.0, 0.0, 13.0], 5),
     ],
 )
 def test_thrust_limits_bind_when_the_reference_asks_past_them(case, thrust_max, target, at_limit_min):
@@ -348,16 +351,16 @@ def test_thrust_limits_bind_when_the_reference_asks_past_them(case, thrust_max, 
     assert set(drv.statuses[-3:]) == {"solved"}
     T, tilt = _thrust_vectors(asm, drv.memory.plan[: ctrl.qp.Nc])
     tol = 2e-3  # N: OSQP's eps = 1e-4 (absolute and relative) on rows of size ~ T_max
-    T_min, T_max = asm.thrust_min[0], asm.thrust_max[0]
+    T_min, T_max = asm.planned_thrust_min[0], asm.planned_thrust_max[0]  # what the MPC plans against
     assert T.min() >= T_min - tol and T.max() <= T_max + tol, (T.min(), T.max())
-    # a constraint residual of tol N turns a T N thrust vector by up to tol / T rad: 0.1° at T_min = 1 N
+    # a constraint residual of tol N turns a T N thrust vector by up to tol / T rad: 0.02° at T_min = 6.66 N
     assert np.all(tilt <= 55.0 + np.degrees(tol / T) + 1e-3), tilt.max()
     bound = T_min if case == "T_min" else T_max
     assert np.count_nonzero(np.abs(T - bound) < tol) >= at_limit_min, T
     if case == "T_min":
         assert np.count_nonzero(tilt > 55.0 - 1e-2) >= 10, tilt  # measured 19 of 24 at the cone edge
     else:
-        assert T.min() > 0.9 * T_max  # all near full thrust; measured min 23.36 N
+        assert T.min() > 0.9 * T_max  # all near full planned thrust
 
 
 def test_cone_limit_binds_on_a_strong_assembly_pushed_sideways():
@@ -485,7 +488,7 @@ def test_after_a_loss_the_mpc_wrench_stays_within_what_the_others_can_push():
         u = drv.step(k / 64, x)
     T, Y, _ = _lost_one(t4, u, 3)
     tilt = np.degrees(np.arccos(np.clip(Y.reshape(-1, 3)[:, 2] / np.maximum(T, 1e-12), -1, 1)))
-    assert np.all(T <= t4.thrust_max + 1e-3)
+    assert np.all(T <= t4.planned_thrust_max + 1e-3)
     assert np.all(np.delete(tilt, 3) <= 55.0 + 1e-3)
 
 
@@ -508,7 +511,10 @@ def test_mpc_is_competent_on_the_nominal_model(scenario, duration):
     assert mpc.summary["thrust_saturation_samples"] == 0
     # the 0 is real: every logged thrust command is inside [T_min, T_max] (counted here from the log)
     T_cmd = mpc.log["thrust_command"]
-    assert ASM.thrust_min.max() <= T_cmd.min() and T_cmd.max() <= ASM.thrust_max.min(), (T_cmd.min(), T_cmd.max())
+    assert ASM.planned_thrust_min.max() - 2e-3 <= T_cmd.min() and T_cmd.max() <= ASM.planned_thrust_max.min() + 2e-3, (
+        T_cmd.min(),
+        T_cmd.max(),
+    )
     # and the counter counts: with the limits moved to the run's own quartiles, about half the samples are out,
     # and the count must equal the one made here, sample by sample and sub-aircraft by sub-aircraft
     lo, hi = np.percentile(T_cmd, [25.0, 75.0])

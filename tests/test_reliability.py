@@ -29,8 +29,11 @@ def test_which_failures_the_geometry_tolerates():
     expected = {  # name: (rank criterion, margin criterion)
         "prototype": (0, 0),  # 2 joints left: rank(N) = 5
         "quad4": (1, 0),  # square: the 40 N neighbours of a lost corner cannot carry 81.6 N, and its COM is on an edge
-        "tetra4": (1, 1),  # tetrahedron: a fifth of the weight to spare after any one loss
-        "hex6": (3, 1),  # any 3 of 6 stay non-collinear, but after some 2 losses the COM is outside the rest's reach
+        # tetrahedron, planning with a 15 % torque reserve: 8.9 % of the weight to spare after any one loss
+        "tetra4": (1, 1),
+        # any 3 of 6 stay non-collinear; within the planned limits (20 % torque reserve) one loss leaves margins of
+        # 2.0-4.8 % of the weight, below the 5 % asked, so by margin none is tolerated
+        "hex6": (3, 0),
     }
     for name, (by_rank, by_margin) in expected.items():
         asm = load_assembly(name if name == "prototype" else str(ASSEMBLIES / f"{name}.yaml"))
@@ -56,7 +59,7 @@ def test_ava_faults_reports_margins_and_reliability(capsys, tmp_path):
     assert main(["faults", "--assembly", str(ASSEMBLIES / "tetra4.yaml"), "--plot", str(tmp_path / "r.png")]) == 0
     out = capsys.readouterr().out.splitlines()
     rows = [line.split() for line in out if line.strip().startswith("without")]
-    assert len(rows) == 4 and all(0.2 < float(r[4]) < 0.25 for r in rows)
+    assert len(rows) == 4 and all(0.085 < float(r[4]) < 0.095 for r in rows)  # measured 0.089 (15 % reserve)
     assert "tolerated failures: 1 (by rank alone: 1)" in out
     assert f"{loss_probability(4, 0.01, 1):.3g} tolerating 1" in out[-2]
     assert (tmp_path / "r.png").stat().st_size > 20_000

@@ -36,7 +36,7 @@ DT = 1.0 / 128.0  # s, tlc.period
 K_P1, K_I1, OMEGA_2 = 2.4, 1.44, 4.0
 K_3, K_4, K_I = 3.5, 3.75, 1.125
 W_LIM = 1.5  # rad/s, angular_rate_limit
-INT_R_LIM, INT_P_LIM = 1.0, 15.0  # rad·s, m·s
+INT_R_LIM, INT_P_LIM = 1.0, 4.4  # rad·s, m·s (prototype.yaml: sized for a 5 cm COM error and a 2.5 kg load)
 
 
 def rot(rpy_deg: tuple[float, float, float]) -> np.ndarray:
@@ -103,7 +103,9 @@ def hand_F(R0, p, v, pd, vd, ad, int_p) -> np.ndarray:  # noqa: ANN001
     return M_TOT * R0.T @ (ad - K_3 * e_v - K_4 * e_p - K_I * int_p + np.array([0.0, 0.0, G]))
 
 
-def drive(x: np.ndarray, ref: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def drive(
+    x: np.ndarray, ref: np.ndarray, steps: int, saturated: float | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run the TlcController LeafSystem with fixed inputs: returns (wrench, w_0d port, discrete state).
 
     The initialization event computes the first command with the integrals untouched (dt = 0); each periodic
@@ -114,6 +116,8 @@ def drive(x: np.ndarray, ref: np.ndarray, steps: int) -> tuple[np.ndarray, np.nd
     ctx = sim.get_mutable_context()
     ctl.GetInputPort("payload_state").FixValue(ctx, x)
     ctl.GetInputPort("reference").FixValue(ctx, ref)
+    if saturated is not None:
+        ctl.GetInputPort("allocation_saturated").FixValue(ctx, [saturated])
     sim.Initialize()
     if steps:
         sim.AdvanceTo(steps * DT)
@@ -157,17 +161,32 @@ def test_hover_at_rest_asks_exactly_for_the_weight_in_z_up() -> None:
 
 def test_attitude_error_and_rate_command_by_hand() -> None:
     """R_d = I, R_0 = Rz(30°): e_R = ½(R_0 − R_0ᵀ)^∨ = (0, 0, sin 30°) = (0, 0, 0.5); with w_d = 0 and
-    ∫e_R = 0: w_0d = −K_P1 e_R = (0, 0, −1.2) rad/s. After k = 64 updates ∫e_R = 64/128·0.5 = 0.25 rad·s,
-    so w_0d = −1.2 − 1.44·0.25 = −1.56 → clipped to −1.5 rad/s."""
+    ∫e_R = 0: w_0d = −K_P1 e_R = (0, 0, −1.2) rad/s. Each update adds 0.5/128 to ∫e_R,z while w_0d is not clipped
+    (conditional integration): w_0d,z = −1.2 − 1.44 ∫e_R,z reaches −1.5 once ∫e_R,z >= 0.3/1.44 = 0.2083, i.e.
+    after the 54th update (54·0.5/128 = 0.2109 rad·s), and there it stops: after 64 updates it is still 0.2109
+    (without the freeze it would be 0.25) and w_0d,z is clipped at −1.5 rad/s."""
     z = np.zeros(3)
     x, ref = pack(PD, rot((0.0, 0.0, 30.0)), z, z, PD, z, z, np.eye(3), z, z)
     _, w0d, _ = drive(x, ref, 0)
     np.testing.assert_allclose(w0d, [0.0, 0.0, -1.2], atol=1e-12)
     _, w0d, s = drive(x, ref, 64)
-    np.testing.assert_allclose(s[6:9], [0.0, 0.0, 0.25], atol=1e-12)
+    np.testing.assert_allclose(s[6:9], [0.0, 0.0, 54 * 0.5 / 128], atol=1e-12)
     np.testing.assert_allclose(w0d, [0.0, 0.0, -1.5], atol=1e-12)
     _, w0d, _ = drive(x, ref, 16)  # ∫e_R = 16/128·0.5 = 0.0625: −1.2 − 0.09 = −1.29, not clipped
     np.testing.assert_allclose(w0d, [0.0, 0.0, -1.29], atol=1e-12)
+
+
+def test_a_saturated_allocation_freezes_both_integrals() -> None:
+    """With ``allocation_saturated`` = 1 no integral grows (the 30-update case above stays at 0 on both), and the
+    command is the proportional part alone; with 0 it is the unsaturated run."""
+    x, ref = pack(P0, R0_GEN, V0, W0_GEN, PD, VD, AD, RD_GEN, WD_GEN, ALPHAD_GEN)
+    wrench, w0d, s = drive(x, ref, 30, saturated=1.0)
+    np.testing.assert_array_equal(s[6:12], 0.0)
+    z = np.zeros(3)
+    np.testing.assert_allclose(w0d, hand_w0d(R0_GEN, RD_GEN, WD_GEN, z), atol=1e-12)
+    np.testing.assert_allclose(wrench[:3], hand_F(R0_GEN, P0, V0, PD, VD, AD, z), atol=1e-9)
+    _, _, s_free = drive(x, ref, 30, saturated=0.0)
+    np.testing.assert_allclose(s_free[6:9], 30 * DT * hand_e_R(R0_GEN, RD_GEN), atol=1e-12)
 
 
 def test_general_command_matches_eqs_17_to_25() -> None:
@@ -188,36 +207,49 @@ def test_general_command_matches_eqs_17_to_25() -> None:
 
 
 def test_integrals_after_known_steps() -> None:
-    """k = 40 updates of fixed errors: ∫e_R = 40·dt·e_R and ∫e_p = 40·dt·e_p, then the command uses them."""
+    """k = 30 updates of fixed errors: ∫e_R = 30·dt·e_R and ∫e_p = 30·dt·e_p, then the command uses them (w_0d
+    stays unclipped: at 35 updates its y axis would reach the clip and stop integrating)."""
     x, ref = pack(P0, R0_GEN, V0, W0_GEN, PD, VD, AD, RD_GEN, WD_GEN, ALPHAD_GEN)
-    k = 40
+    k = 30
     wrench, w0d, s = drive(x, ref, k)
     int_R = k * DT * hand_e_R(R0_GEN, RD_GEN)
     int_p = k * DT * (P0 - PD)
     np.testing.assert_allclose(s[6:9], int_R, atol=1e-12)
     np.testing.assert_allclose(s[9:12], int_p, atol=1e-12)
     assert np.linalg.norm(int_R) > 0.05 and np.linalg.norm(int_p) > 0.05  # the integral terms count
+    assert np.abs(hand_w0d(R0_GEN, RD_GEN, WD_GEN, int_R)).max() < W_LIM  # nothing clipped: every step integrated
     np.testing.assert_allclose(w0d, hand_w0d(R0_GEN, RD_GEN, WD_GEN, int_R), atol=1e-12)
     np.testing.assert_allclose(wrench[:3], hand_F(R0_GEN, P0, V0, PD, VD, AD, int_p), atol=1e-9)
     np.testing.assert_allclose(wrench[3:], hand_tau(R0_GEN, W0_GEN, RD_GEN, WD_GEN, ALPHAD_GEN, int_R), atol=1e-6)
 
 
 def test_integrals_are_clamped_per_axis() -> None:
-    """A 2 m / 10 m position error and a 90° yaw error held for 10 s (1280 updates): unclamped the integrals
-    would reach 20 and 100 m·s and 10 rad·s; clamped they stop at 15 m·s (on both x and z) and 1 rad·s, and
-    the axis with no error stays at 0. By hand, world acceleration: x: −3.75·2 − 1.125·15 = −24.375,
-    z: −3.75·(−10) − 1.125·(−15) + 9.81 = 64.185; ×6.24 kg = (−152.1, 0, 400.5144) N, and R_0ᵀ = Rz(−90°)
-    maps world x to −y of F1: F_0d = (0, 152.1, 400.5144) N."""
+    """A 2 m / 10 m position error held for 10 s (1280 updates): unclamped ∫e_p would reach 20 and 100 m·s;
+    clamped it stops at 4.4 m·s on both x and z, and the axis with no error stays at 0. By hand, world
+    acceleration: x: −3.75·2 − 1.125·4.4 = −12.45, z: −3.75·(−10) − 1.125·(−4.4) + 9.81 = 52.26; ×6.24 kg =
+    (−77.688, 0, 326.1024) N, and R_0ᵀ = Rz(−90°) maps world x to −y of F1: F_0d = (0, 77.688, 326.1024) N.
+    The 90° yaw error clips w_0d,z from the first update (−2.4 → −1.5 rad/s), so ∫e_R never grows."""
     z = np.zeros(3)
     p = PD + np.array([2.0, 0.0, -10.0])
     R0 = rot((0.0, 0.0, 90.0))
     x, ref = pack(p, R0, z, z, PD, z, z, np.eye(3), z, z)
     wrench, w0d, s = drive(x, ref, 1280)
     np.testing.assert_allclose(s[9:12], [INT_P_LIM, 0.0, -INT_P_LIM], atol=1e-12)
-    np.testing.assert_allclose(s[6:9], [0.0, 0.0, INT_R_LIM], atol=1e-12)
-    np.testing.assert_allclose(wrench[:3], [0.0, 152.1, 400.5144], atol=1e-9)
+    np.testing.assert_array_equal(s[6:9], 0.0)
+    np.testing.assert_allclose(wrench[:3], [0.0, 77.688, 326.1024], atol=1e-9)
     np.testing.assert_allclose(wrench[:3], hand_F(R0, p, z, PD, z, z, s[9:12]), atol=1e-9)
-    np.testing.assert_allclose(w0d, [0.0, 0.0, -W_LIM], atol=1e-12)  # −2.4·1 − 1.44·1 = −3.84 → −1.5
+    np.testing.assert_allclose(w0d, [0.0, 0.0, -W_LIM], atol=1e-12)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_attitude_integral_is_clamped_both_ways_where_w0d_is_not_clipped(sign: float) -> None:
+    """A yaw error with sin θ = ±0.02 held 60 s (7680 updates): ∫e_R,z would reach ±1.2 rad·s, clamped at ±1
+    (after 50 s); w_0d,z = ∓2.4·0.02 ∓ 1.44·1 = ∓1.488 rad/s, inside the 1.5 clip, so the clamp is what holds it."""
+    z = np.zeros(3)
+    x, ref = pack(PD, rot((0.0, 0.0, sign * np.degrees(np.arcsin(0.02)))), z, z, PD, z, z, np.eye(3), z, z)
+    _, w0d, s = drive(x, ref, 7680)
+    np.testing.assert_allclose(s[6:9], [0.0, 0.0, sign * INT_R_LIM], atol=1e-12)
+    np.testing.assert_allclose(w0d, [0.0, 0.0, -sign * (2.4 * 0.02 + 1.44)], atol=1e-12)
 
 
 def test_rate_limit_clips_and_its_derivative_is_zero_on_the_clipped_axis() -> None:
@@ -279,15 +311,6 @@ def test_position_gains_follow_the_poles_for_any_damping() -> None:
     x, ref = pack(PD + [0.1, 0.0, 0.0], np.eye(3), [0.0, 0.2, 0.0], z, PD, z, z, np.eye(3), z, z)
     wrench, _, _, _ = TlcController(asm).compute(x, ref, z, z, 0.0)
     np.testing.assert_allclose(wrench, [-2.0592, -3.2448, 61.2144, 0.0, 0.0, 0.0], atol=1e-12)
-
-
-def test_attitude_integral_is_clamped_from_below_too() -> None:
-    """A −90° yaw error held 10 s: ∫e_R,z would reach −10 rad·s, clamped at −1; w_0d,z = +2.4 + 1.44 → +1.5."""
-    z = np.zeros(3)
-    x, ref = pack(PD, rot((0.0, 0.0, -90.0)), z, z, PD, z, z, np.eye(3), z, z)
-    _, w0d, s = drive(x, ref, 1280)
-    np.testing.assert_allclose(s[6:9], [0.0, 0.0, -INT_R_LIM], atol=1e-12)
-    np.testing.assert_allclose(w0d, [0.0, 0.0, W_LIM], atol=1e-12)
 
 
 def test_wrench_is_held_and_rate_command_is_direct() -> None:

@@ -9,6 +9,10 @@ description: Four F450 quadrotors at the vertices of a tetrahedron (tolerates lo
 payload:
   mass: 2.5                         # kg, assumed: platform plus a 1 m cube-diagonal space frame
   inertia: [0.30, 0.30, 0.30]       # kg m^2, assumed
+sub_aircraft_defaults:
+  # Designed to tolerate losing any one vehicle: with the prototype's 20 % torque reserve the three left cannot
+  # carry it (control margin after a loss below 0); 15 % keeps that margin positive (ava faults).
+  torque_reserve: 0.15
 sub_aircraft:
   - {name: t1, node_id: 1, position: [0.5, 0.5, 0.5]}      # m, payload frame
   - {name: t2, node_id: 2, position: [-0.5, 0.5, -0.5]}    # m
