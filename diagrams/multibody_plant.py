@@ -393,21 +393,21 @@ class AssemblyForces(LeafSystem):
 
 
 class _VectorView:
-    """``payload_state`` where the monitor reads a continuous state vector."""
+    """An output port's value (or a slice of it) where the monitor reads a continuous state vector."""
 
-    def __init__(self, port: OutputPort, context: Context):
-        self._port, self._context = port, context
+    def __init__(self, port: OutputPort, context: Context, part: slice = slice(None)):
+        self._port, self._context, self._part = port, context, part
 
     def CopyToVector(self) -> np.ndarray:
-        return self._port.Eval(self._context)
+        return self._port.Eval(self._context)[self._part]
 
 
 class _ContextView:
-    """The kinematics system's Context, answering ``get_continuous_state_vector`` with ``payload_state``."""
+    """The kinematics system's Context, answering ``get_continuous_state_vector`` with one of its outputs."""
 
-    def __init__(self, kinematics: AssemblyKinematics, context: Context):
+    def __init__(self, port: OutputPort, context: Context, part: slice = slice(None)):
         self.context = context
-        self._state = _VectorView(kinematics.GetOutputPort("payload_state"), context)
+        self._state = _VectorView(port, context, part)
 
     def get_continuous_state_vector(self) -> _VectorView:
         return self._state
@@ -430,19 +430,21 @@ class PayloadStateView:
     """``systems["payload"]`` of this plant side, for ``diagrams.run``'s envelope monitor.
 
     The monitor reads the reduced plant's PayloadDynamics: the continuous state of its Context (the 13 of
-    ``payload_state``) and its ``sub_states`` input. The MultibodyPlant's state is [q; v] in its own layout, so
-    this view answers those same calls (``GetMyContextFromRoot``, ``get_continuous_state_vector().CopyToVector()``,
-    ``HasInputPort`` / ``GetInputPort("sub_states")``, ``HasValue``, ``Eval``) from :class:`AssemblyKinematics`'
-    output ports: the envelope, floor and sub-aircraft rate checks see this plant's ``payload_state`` and
-    ``sub_states``. Not a Drake System; nothing else should use it.
+    ``payload_state``) and its ``sub_states`` input (when ``systems["sub_dynamics"]`` is not empty: see
+    :class:`SubStateView`). The MultibodyPlant's state is [q; v] in its own layout, so this view answers those
+    same calls (``GetMyContextFromRoot``, ``get_continuous_state_vector().CopyToVector()``, ``HasInputPort`` /
+    ``GetInputPort("sub_states")``, ``HasValue``, ``Eval``) from :class:`AssemblyKinematics`' output ports: the
+    envelope, floor and sub-aircraft rate checks see this plant's ``payload_state`` and ``sub_states``. Not a
+    Drake System; nothing else should use it.
     """
 
     def __init__(self, kinematics: AssemblyKinematics):
         self._kinematics = kinematics
+        self._port = kinematics.GetOutputPort("payload_state")
         self._subs = _PortView(kinematics.GetOutputPort("sub_states"))
 
     def GetMyContextFromRoot(self, root: Context) -> _ContextView:
-        return _ContextView(self._kinematics, self._kinematics.GetMyContextFromRoot(root))
+        return _ContextView(self._port, self._kinematics.GetMyContextFromRoot(root))
 
     def HasInputPort(self, name: str) -> bool:
         return name == "sub_states"
@@ -451,6 +453,24 @@ class PayloadStateView:
         if name != "sub_states":
             raise KeyError(f"PayloadStateView has only 'sub_states', not {name!r}")
         return self._subs
+
+
+class SubStateView:
+    """``systems["sub_dynamics"][i]`` of this plant side, for ``diagrams.run``'s envelope monitor.
+
+    As :class:`PayloadStateView`: the monitor reads each reduced SubAircraftAttitudeDynamics' continuous state
+    (the 7 of quadrotor i's ``sub_state``) through ``GetMyContextFromRoot(root).get_continuous_state_vector()``;
+    this view answers from :class:`AssemblyKinematics`' ``sub_states``. Not a Drake System.
+    """
+
+    def __init__(self, kinematics: AssemblyKinematics, index: int):
+        self.index = index
+        self._kinematics = kinematics
+        self._port = kinematics.GetOutputPort("sub_states")
+        self._part = slice(SUB_STATE_SIZE * index, SUB_STATE_SIZE * (index + 1))
+
+    def GetMyContextFromRoot(self, root: Context) -> _ContextView:
+        return _ContextView(self._port, self._kinematics.GetMyContextFromRoot(root), self._part)
 
 
 def _with_options(asm: Assembly, options: dict[str, Any]) -> Assembly:
@@ -539,7 +559,8 @@ def add_multibody_plant(
         thrust=act.thrust,
         torque=act.torque,
         systems={
-            "payload": PayloadStateView(kin),
+            "payload": PayloadStateView(kin),  # what diagrams.run's envelope monitor reads
+            "sub_dynamics": [SubStateView(kin, i) for i in range(n)],  # the same
             "plant": mb.plant,
             "multibody": mb,
             "kinematics": kin,
