@@ -23,6 +23,12 @@ describe the same physics and agree to integration accuracy (``tests/test_multib
 in F2): for zero offsets exactly the AVA COM; with offsets the quadrotors' COMs move relative to the platform
 and the true COM with them, and the port reports what a platform-mounted estimator would.
 
+The run loop's envelope monitor (``diagrams.run``) reads the reduced plant's systems' continuous states
+(``systems["payload"]``, ``systems["sub_dynamics"]``); this plant side gives it views of its own ``payload_state``
+and ``sub_states`` under those names (:class:`PayloadStateView`, :class:`SubStateView`), so the envelope, floor
+and sub-aircraft rate checks work unchanged. Options (``plant_options``, :data:`OPTIONS`) override the assembly's
+``joint_offset`` and ``joint_damping`` for every sub-aircraft; anything else is an :class:`AvaInputError`.
+
 Limits: the run starts at rest (Drake's MultibodyPlant keeps no default velocities, so a scenario's initial
 velocity or angular velocity is refused); a ``BallRpyJoint`` is singular at a relative pitch of ±90°, which
 the joint stops keep out of reach (cones up to 55°), but a run without stops that tips a quadrotor over its
@@ -549,8 +555,6 @@ def add_multibody_plant(
         builder.Connect(payload_state, stops.GetInputPort("payload_state"))
         builder.Connect(sub_states, stops.GetInputPort("sub_states"))
         builder.Connect(stops.GetOutputPort("stop_torque"), forces.GetInputPort("stop_torque"))
-    # the actuators' own outputs, where the actuation has them (the motors: each motor's thrust, PX4's clipping)
-    extra = {k: getattr(act, k) for k in ("motor_thrust", "allocation_saturated") if getattr(act, k, None) is not None}
     return PlantPorts(
         attitude_command=act.attitude_command,
         thrust_command=act.thrust_command,
@@ -566,10 +570,11 @@ def add_multibody_plant(
             "kinematics": kin,
             "forces": forces,
             "sub_controllers": act.controllers,
-            "motors": getattr(act, "motors", None),
+            "motors": act.motors,
             "disturbance": dist,
             "joint_stops": stops,
         },
         stop_torque=None if stops is None else stops.GetOutputPort("stop_torque"),
-        **extra,
+        motor_thrust=act.motor_thrust,
+        allocation_saturated=act.allocation_saturated,
     )
