@@ -69,6 +69,8 @@ MODULES: dict[str, tuple[str, list[str]]] = {
         ["tests/test_allocation.py", "-k", "not aggressive and not losing and not three", *NOT_SLOW],
     ),
     "px4": ("ava_drake/systems/px4.py", ["tests/test_px4.py", *NOT_SLOW]),
+    "mixer": ("ava_drake/mixer.py", ["tests/test_motors.py", "tests/test_px4.py", *NOT_SLOW]),
+    "motors": ("ava_drake/systems/motors.py", ["tests/test_motors.py", *NOT_SLOW]),
     # the 1e5-frame fuzz (8 s a run) and the throughput test (a timed bound) would make every mutant slow
     "protocol": (
         "hardware_interface/codec.py",

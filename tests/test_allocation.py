@@ -157,30 +157,32 @@ def _after_the_loss(r) -> tuple[float, float, float, float]:  # noqa: ANN001
 
 @pytest.mark.slow
 def test_losing_one_of_four_bounded_reallocation_recovers(tetra_failure_runs):
-    """Measured: largest errors after the loss 0.90 m and 19.3 deg, then at most 0.052 m and 0.050 deg from 12 s;
-    0.02 s on the stops."""
+    """Measured (benchmarks/conclusions.py): completes, 0.70 m and 15.1 deg at most over the run, then small
+    errors from 12 s; it never touches a stop, and its PX4s clip their motors for 0.02 s. The allocation falls
+    back to N⁺ (OSQP not solved) at 4 logged samples."""
     r = tetra_failure_runs["bounded", True]
     assert r.status is ExitStatus.COMPLETE, r.message
     p_after, R_after, p_late, R_late = _after_the_loss(r)
     assert p_after < 1.2 and R_after < 25.0
     assert p_late < 0.1 and R_late < 0.2
     assert r.summary["thrust_saturation_samples"] == 0  # the dead vehicle's zero command is not counted
-    assert r.summary["max_tilt_deg"] < 56.0  # the stops hold PX4's overshoot of the 53 deg allocation (55.1)
-    assert r.allocation_fallbacks == 0
+    assert r.summary["max_tilt_deg"] < 56.0  # the stops hold PX4's overshoot of the 53 deg allocation (54.6)
+    assert r.allocation_fallbacks <= 10  # measured 4
+    assert r.summary["motor_clip_s"] < 0.2  # measured 0.02 s
 
 
 @pytest.mark.slow
-def test_losing_one_of_four_pinv_reallocation_recovers_on_its_stops(tetra_failure_runs):
-    """With the stops as physics N⁺ recovers too, with smaller errors than the bounded allocator and more time
-    on the stops (measured: after the loss 0.48 m and 24.4 deg at most, from 12 s 0.027 m and 0.042 deg; 1.52 s
-    on the stops, peak couple 45 N·m, 0.50 deg past the cone). With the old stop model it ran away at 6.7 s."""
+def test_losing_one_of_four_pinv_falls_against_its_motors(tetra_failure_runs):
+    """With the motors and PX4's allocation N⁺ (which plans without limits) no longer recovers: after the loss it
+    asks the three left for thrusts past their planned limits, their PX4s clip the motors for about 2 s (the
+    torque setpoint not met) and the platform rolls over onto the floor (measured: CRASHED at 6.28 s, 1.96 s
+    on the stops, 0.26 deg past the cone, motors clipped 2.01 s). Before the motors it completed on its stops
+    (0.48 m, 24.4 deg); the bounded allocator, planning inside the limits, completes (above)."""
     r = tetra_failure_runs["pinv", True]
-    assert r.status is ExitStatus.COMPLETE, r.message
-    p_after, R_after, p_late, R_late = _after_the_loss(r)
-    assert p_after < 1.0 and R_after < 35.0
-    assert p_late < 0.06 and R_late < 0.1
-    assert r.summary["stop_contact_s"] > 0.5 and r.summary["physical"]
-    assert p_after < _after_the_loss(tetra_failure_runs["bounded", True])[0]
+    assert r.status is ExitStatus.CRASHED, r.message
+    assert 5.5 < r.sim_time < 7.0
+    assert r.summary["motor_clip_s"] > 1.0 and r.summary["physical"]
+    assert r.summary["motor_clip_s"] > 20 * tetra_failure_runs["bounded", True].summary["motor_clip_s"]
 
 
 @pytest.mark.slow

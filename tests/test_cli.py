@@ -156,6 +156,9 @@ def test_short_hover_run_writes_log_and_plot(tmp_path):
         "p0_ref": (K, 3),
         "R0_ref": (K, 3, 3),
         "thrust_command": (K, n),
+        "motor_thrust": (K, n, 4),
+        "allocation_saturated": (K, n),
+        "stop_torque": (K, n, 3),
     }
     for key, shape in expected.items():
         assert key in d, key
@@ -177,7 +180,14 @@ def test_short_hover_run_writes_log_and_plot(tmp_path):
     thrust, tcmd = d["thrust"], d["thrust_command"]
     assert np.all(thrust >= tmin[None, :])
     assert np.all(thrust <= tmax[None, :])
-    np.testing.assert_array_equal(thrust, np.clip(tcmd, tmin[None, :], tmax[None, :]))
+    # the log's thrust is what the four motors make, and it starts at the hover share m_t g / 3
+    np.testing.assert_allclose(thrust, d["motor_thrust"].sum(axis=2), rtol=1e-12)
+    np.testing.assert_allclose(thrust[0], 6.24 * 9.81 / 3, rtol=1e-12)
+    # it follows the command through the rotor lag (12.5/25 ms) and one rate period: an RMS difference of
+    # measured 0.150 N, against commands that span 1.65 N over the run
+    lag = float(np.sqrt(np.mean((thrust - tcmd) ** 2)))
+    assert lag < 0.3 and np.ptp(tcmd) > 1.0, (lag, np.ptp(tcmd))
+    assert not d["allocation_saturated"].any()  # hover: PX4 never clips
 
 
 # --------------------------------------------------------------------------- controller, allocator, HTML, Meshcat

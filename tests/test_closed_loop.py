@@ -68,21 +68,22 @@ def test_figure5_converges_from_179_degrees(scenario, t_att, t_pos):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("axis", "inside", "outside"), [("roll", 57.0, 69.0), ("pitch", 56.0, 68.0)])
-def test_the_recovery_basin_with_stops_on_ends_near_62_degrees(axis, inside, outside):
-    """Remark 5's basin is almost all of SO(3) for the TLC alone; on the prototype with its 55° joint stops and
-    the floor 1 m below, an initial roll or pitch error recovers only up to a measured edge (``python
-    benchmarks/basin.py``, ``ava_app.basin``: roll 62.9° recovers and 63.6° crashes, pitch 61.5° / 62.2°).
-    Here 6° inside the edge recovers and 6° outside it ends CRASHED on the floor; 179° roll
-    (``large-attitude-error-roll``: the platform upside down, its quadrotors' thrust pointing down within 55°
-    of its normal) crashes at once."""
+@pytest.mark.parametrize(("axis", "inside", "outside"), [("roll", 82.8, 94.8), ("pitch", 70.2, 82.2)])
+def test_the_recovery_basin_with_stops_on_ends_near_89_and_76_degrees(axis, inside, outside):
+    """Remark 5's basin is almost all of SO(3) for the TLC alone; on the prototype with its 55° joint stops, its
+    motors and the floor 1 m below, an initial roll or pitch error recovers only up to a measured edge (``python
+    benchmarks/basin.py``, ``ava_app.basin``: roll 88.8° recovers and 89.5° lands, pitch 76.2° / 76.9°; before
+    the motors, PX4's allocation and the TLC's anti-windup it was 62.9° / 61.5°). Here 6° inside the edge
+    recovers and 6° outside it ends on the floor (LANDED or CRASHED, never COMPLETE: measured CRASHED at 99.5°
+    roll and 86.9° pitch); 179° roll (``large-attitude-error-roll``: the platform upside down, its quadrotors'
+    thrust pointing down within 55° of its normal) crashes at once."""
     ok, r = trial(axis, inside)
     assert ok, r.message
     assert r.summary["physical"]
     ok, r = trial(axis, outside)
-    assert not ok and r.status is ExitStatus.CRASHED, r.message
+    assert not ok and r.status in (ExitStatus.CRASHED, ExitStatus.LANDED), r.message
     upside_down = cached_run("prototype", "large-attitude-error-roll", 25.0)
-    assert upside_down.status is ExitStatus.CRASHED and upside_down.sim_time < 0.5  # measured 0.24 s
+    assert upside_down.status is ExitStatus.CRASHED and upside_down.sim_time < 0.5  # measured 0.25 s
 
 
 # --------------------------------------------------------------------- Figures 9-10
