@@ -50,6 +50,13 @@ def main() -> None:
         def rms(x):
             return float(np.sqrt(np.mean(x * x)))
 
+        if not m.any():  # the run ended before t0 (it left its envelope or reached the floor)
+            print(
+                f"| {asm_name} | {sc} | {T:g} | ends `{r.status.name}` at {r.sim_time:.2f} s: {r.message} | | | | "
+                f"{r.summary['max_tilt_deg']:.1f} | |",
+                flush=True,
+            )
+            continue
         print(
             f"| {asm_name} | {sc} | {T:g} | {rms(e_p):.4f} / {e_p.max():.3f} | {rms(e_p[m]):.4f} / {e_p[m].max():.4f} "
             f"(t0={t0:g}) | {rms(e_R[m]):.3f} / {e_R[m].max():.3f} | {settling_time(t, e_R, 1.0):.2f} / "
