@@ -122,12 +122,25 @@ def allocate(mix, control_sp, lo, hi, airmode: int = 0) -> tuple[list[float], li
     hi = [float(v) for v in hi]
     thrust_z = [r[THRUST_Z] for r in rows]
     yaw = [r[YAW] for r in rows]
+    if airmode != 2:
+        # the common case first: with the yaw-free mix and the full mix both inside the range, every
+        # desaturation gain below is 0 and the result is the full mix (the same arithmetic, in order)
+        c0, c1, c2, c3, c4, c5 = c
+        sp0 = [r[0] * c0 + r[1] * c1 + r[3] * c3 + r[4] * c4 + r[5] * c5 for r in rows]
+        full = [s + r[2] * c2 for s, r in zip(sp0, rows, strict=True)]
+        inside = True
+        for s0, s1, a, b in zip(sp0, full, lo, hi, strict=True):
+            if s0 < a or s0 > b or s1 < a or s1 > b:
+                inside = False
+                break
+        if inside:
+            return full, full
     if airmode == 2:
-        sp = [sum(r[j] * c[j] for j in range(6)) for r in rows]
+        sp = [r[0] * c[0] + r[1] * c[1] + r[2] * c[2] + r[3] * c[3] + r[4] * c[4] + r[5] * c[5] for r in rows]
         sp = _desaturate(sp, thrust_z, lo, hi)
         sp = _desaturate(sp, yaw, lo, hi)
     else:
-        sp = [sum(r[j] * c[j] for j in range(6) if j != YAW) for r in rows]
+        sp = sp0
         if airmode == 1:
             sp = _desaturate(sp, thrust_z, lo, hi)
         else:

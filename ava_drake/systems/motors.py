@@ -7,7 +7,6 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from ..mixer import thrust_curve
 from ..params import Assembly
 
 
@@ -58,7 +57,7 @@ class MotorDynamics(LeafSystem):
         self._a_down = [1.0 - math.exp(-dt / s.motor_time_constant_down) for s in assembly.subs]
         self._fail = [math.inf if t is None else float(t) for t in (fail_times or [None] * n)]
         # FRD effectiveness per newton of each motor, rows roll, pitch, yaw, thrust_z (ava_drake.mixer)
-        self._B = [s.motors.B[[0, 1, 2, 5]].tolist() for s in assembly.subs]
+        self._B = [tuple(tuple(r) for r in s.motors.B[[0, 1, 2, 5]].tolist()) for s in assembly.subs]
         t0 = np.zeros(n) if initial_thrust is None else np.asarray(initial_thrust, dtype=float)
         s0 = [math.sqrt(min(max(t0[i] / (4.0 * self._f_max[i]), 0.0), 1.0)) for i in range(n)]
         speeds0 = np.repeat(s0, 4)
@@ -76,11 +75,19 @@ class MotorDynamics(LeafSystem):
     def _outputs(self, speeds: list[float]) -> tuple[list[float], list[float], list[float]]:
         thrust, torque, motor = [], [], []
         for i in range(self._n):
-            f = [self._f_max[i] * s * s for s in speeds[4 * i : 4 * i + 4]]
-            B = self._B[i]
-            w = [sum(b * fk for b, fk in zip(row, f, strict=True)) for row in B]
-            thrust.append(-w[3])
-            torque.extend((w[0], -w[1], -w[2]))  # FRD to FLU
+            fm = self._f_max[i]
+            s0, s1, s2, s3 = speeds[4 * i : 4 * i + 4]
+            f = (fm * s0 * s0, fm * s1 * s1, fm * s2 * s2, fm * s3 * s3)
+            (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, d2, d3) = self._B[i]
+            thrust.append(-(d0 * f[0] + d1 * f[1] + d2 * f[2] + d3 * f[3]))
+            # FRD to FLU: (x, −y, −z)
+            torque.extend(
+                (
+                    a0 * f[0] + a1 * f[1] + a2 * f[2] + a3 * f[3],
+                    -(b0 * f[0] + b1 * f[1] + b2 * f[2] + b3 * f[3]),
+                    -(c0 * f[0] + c1 * f[1] + c2 * f[2] + c3 * f[3]),
+                )
+            )
             motor.extend(f)
         return thrust, torque, motor
 
@@ -94,7 +101,7 @@ class MotorDynamics(LeafSystem):
             failed = t >= self._fail[i]
             for k in range(4 * i, 4 * i + 4):
                 xk = 0.0 if failed or not math.isfinite(x[k]) else min(max(x[k], 0.0), 1.0)
-                target = math.sqrt(thrust_curve(xk, fac))
+                target = math.sqrt(fac * xk * xk + (1.0 - fac) * xk)  # thrust_curve, on floats
                 out.append(s[k] + (up if target > s[k] else down) * (target - s[k]))
         thrust, torque, motor = self._outputs(out)
         discrete_state.set_value(self._speed, np.array(out))

@@ -240,7 +240,12 @@ class Px4AttitudeController(LeafSystem):
         sat_pos = [0.0 if achieved else float(v > _FLT_EPSILON) for v in un_flu]
         sat_neg = [0.0 if achieved else float(v < -_FLT_EPSILON) for v in un_flu]
         fac = self._thr_fac
-        cmd = [float(thrust_curve_inverse(a, fac)) if a > 0.0 else 0.0 for a in act] if fac > 0.0 else act
+        if fac > 0.0:  # FunctionMotors::updateValues, on floats (thrust_curve_inverse)
+            b = 1.0 - fac
+            t1, t2 = b / (2.0 * fac), b * b / (4.0 * fac * fac)
+            cmd = [-t1 + math.sqrt(t2 + a / fac) if a > 0.0 else 0.0 for a in act]
+        else:
+            cmd = act
         # (DiscreteValues.set_value with an ndarray: the cheapest write from Python, about 1 µs)
         discrete_state.set_value(self._cmd, np.array(cmd))
         discrete_state.set_value(self._tau_sp, np.array(tau))
