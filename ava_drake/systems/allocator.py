@@ -51,12 +51,17 @@ def apply_held(
 
 def outside_limits(Y_P: np.ndarray, lo: np.ndarray, hi: np.ndarray, cos_cone: np.ndarray, avail) -> bool:
     """True if a working sub-aircraft's thrust vector Y_i (F1, N) is outside [lo, hi] N or past its cone
-    (angle from the platform normal, which is z of F1): what the payload controller's integrals must not push."""
-    T = np.linalg.norm(Y_P, axis=1)
-    live = np.ones(len(T), bool) if avail is None else np.asarray(avail) > 0.5
-    tol = 1e-6 * np.maximum(hi, 1.0)
-    out = (T > hi + tol) | (T < lo - tol) | (Y_P[:, 2] < cos_cone * T - tol)
-    return bool(np.any(out & live))
+    (angle from the platform normal, which is z of F1): what the payload controller's integrals must not push.
+    Scalar code: the TLC asks at every update."""
+    live = [True] * len(lo) if avail is None else [a > 0.5 for a in np.asarray(avail).tolist()]
+    for (x, y, z), a, b, c, on in zip(Y_P.tolist(), lo.tolist(), hi.tolist(), cos_cone.tolist(), live, strict=True):
+        if not on:
+            continue
+        T = math.sqrt(x * x + y * y + z * z)
+        tol = 1e-6 * max(b, 1.0)
+        if T > b + tol or T < a - tol or z < c * T - tol:
+            return True
+    return False
 
 
 def thrust_vectors_to_setpoints(
