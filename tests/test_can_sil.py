@@ -621,7 +621,7 @@ def test_a_stale_link_takes_its_node_out_of_the_allocation_where_the_rest_can_fl
     link lost 0.1 s later and the failure monitor takes it out of N. It still flies what PX4 flies on setpoint
     loss — level at its hover share, then 85 % of it after COM_OF_LOSS_T = 1 s — so the allocator commands it
     exactly that (in case it still hears) and takes that wrench off the other three's task. Measured: errors
-    after the loss 0.049 m and 2.0 deg, as without the fault. On the prototype (n = 3) a stale link does not
+    after the loss 0.048 m and 2.0 deg (with the motors; 0.049 m and 2.0 deg before), as without the fault. On the prototype (n = 3) a stale link does not
     reallocate (no margin without it): see the tests above."""
     from conftest import ASSEMBLIES
 
