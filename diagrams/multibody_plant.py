@@ -64,7 +64,7 @@ from ava_drake.scenarios import Scenario
 from ava_drake.state import PAYLOAD_STATE_SIZE, SUB_STATE_SIZE, V, W
 from ava_drake.systems import DisturbanceSource, JointStops
 
-from .plants import PlantPorts, add_sub_aircraft_actuation, initial_sub_states
+from .plants import PlantPorts, actuated_plant_ports, add_sub_aircraft_actuation, initial_sub_states
 
 # The options add_multibody_plant takes (plant_options of build_diagram / run_simulation), each overriding the
 # assembly's field of the same name for every sub-aircraft.
@@ -555,26 +555,9 @@ def add_multibody_plant(
         builder.Connect(payload_state, stops.GetInputPort("payload_state"))
         builder.Connect(sub_states, stops.GetInputPort("sub_states"))
         builder.Connect(stops.GetOutputPort("stop_torque"), forces.GetInputPort("stop_torque"))
-    return PlantPorts(
-        attitude_command=act.attitude_command,
-        thrust_command=act.thrust_command,
-        payload_state=payload_state,
-        sub_states=sub_states,
-        thrust=act.thrust,
-        torque=act.torque,
-        systems={
-            "payload": PayloadStateView(kin),  # what diagrams.run's envelope monitor reads
-            "sub_dynamics": [SubStateView(kin, i) for i in range(n)],  # the same
-            "plant": mb.plant,
-            "multibody": mb,
-            "kinematics": kin,
-            "forces": forces,
-            "sub_controllers": act.controllers,
-            "motors": act.motors,
-            "disturbance": dist,
-            "joint_stops": stops,
-        },
-        stop_torque=None if stops is None else stops.GetOutputPort("stop_torque"),
-        motor_thrust=act.motor_thrust,
-        allocation_saturated=act.allocation_saturated,
-    )
+    return actuated_plant_ports(
+        act, payload_state, sub_states, stops, dist,
+        payload=PayloadStateView(kin),  # what diagrams.run's envelope monitor reads
+        sub_dynamics=[SubStateView(kin, i) for i in range(n)],  # the same
+        plant=mb.plant, multibody=mb, kinematics=kin, forces=forces,
+    )  # fmt: skip

@@ -87,6 +87,32 @@ def hover_thrusts(asm: Assembly, payload_state: np.ndarray) -> np.ndarray:
     return np.linalg.norm(Y.reshape(asm.n, 3), axis=1)
 
 
+def actuated_plant_ports(
+    act: Actuation, payload_state: OutputPort, sub_states: OutputPort, stops: Any, dist: Any, **systems: Any
+) -> PlantPorts:
+    """The ``PlantPorts`` of a plant side flown by ``act`` (its PX4s and motors), with its stops and disturbance;
+    ``systems`` adds the plant's own (``payload``, ``sub_dynamics``, ...)."""
+    return PlantPorts(
+        attitude_command=act.attitude_command,
+        thrust_command=act.thrust_command,
+        payload_state=payload_state,
+        sub_states=sub_states,
+        thrust=act.thrust,
+        torque=act.torque,
+        systems={
+            **systems,
+            "sub_controllers": act.controllers,
+            "motors": act.motors,
+            "thrust_demux": act.thrust_demux,
+            "disturbance": dist,
+            "joint_stops": stops,
+        },
+        stop_torque=None if stops is None else stops.GetOutputPort("stop_torque"),
+        motor_thrust=act.motor_thrust,
+        allocation_saturated=act.allocation_saturated,
+    )
+
+
 def add_sub_aircraft_actuation(
     builder: DiagramBuilder,
     asm: Assembly,
@@ -182,23 +208,7 @@ def add_simulated_plant(
         builder.Connect(stops.GetOutputPort("stop_torque"), stop_demux.get_input_port(0))
         for i, dyn in enumerate(subs):
             builder.Connect(stop_demux.get_output_port(i), dyn.GetInputPort("stop_torque"))
-    return PlantPorts(
-        attitude_command=act.attitude_command,
-        thrust_command=act.thrust_command,
-        payload_state=payload.GetOutputPort("payload_state"),
-        sub_states=sub_mux.get_output_port(0),
-        thrust=act.thrust,
-        torque=act.torque,
-        systems={
-            "payload": payload,
-            "sub_dynamics": subs,
-            "sub_controllers": act.controllers,
-            "motors": act.motors,
-            "thrust_demux": act.thrust_demux,
-            "disturbance": dist,
-            "joint_stops": stops,
-        },
-        stop_torque=None if stops is None else stops.GetOutputPort("stop_torque"),
-        motor_thrust=act.motor_thrust,
-        allocation_saturated=act.allocation_saturated,
-    )
+    return actuated_plant_ports(
+        act, payload.GetOutputPort("payload_state"), sub_mux.get_output_port(0), stops, dist,
+        payload=payload, sub_dynamics=subs,
+    )  # fmt: skip
