@@ -207,12 +207,12 @@ def build_diagram(
         builder.Connect(ports.true_payload_state or ports.payload_state, recorder.GetInputPort("payload_state"))
         builder.Connect(ports.sub_states, recorder.GetInputPort("sub_states"))
         builder.Connect(ports.thrust, recorder.GetInputPort("thrust"))
-        builder.Connect(ports.torque, recorder.GetInputPort("torque"))
         builder.Connect(reference, recorder.GetInputPort("reference"))
         builder.Connect(ctrl.GetOutputPort("wrench_command"), recorder.GetInputPort("wrench_command"))
         builder.Connect(alloc.GetOutputPort("thrust_command"), recorder.GetInputPort("thrust_command"))
         # a plant without stops or motors (or one that does not expose them): zeros
         for name, port, size in (
+            ("torque", ports.torque, 3),  # real PX4s do not report their torques
             ("stop_torque", ports.stop_torque, 3),
             ("motor_thrust", ports.motor_thrust, 4),
             ("allocation_saturated", ports.allocation_saturated, 1),
