@@ -4,7 +4,8 @@
 and ``--html`` add a log file, a figure, a live view and a self-contained recording. ``ava compare`` flies
 the controllers through the same scenarios and seeds and writes a report. ``ava campaign`` runs seeded
 Monte Carlo campaigns on Dask; ``ava bench`` prints the speed and scale figures against their targets;
-``ava faults`` the control margins and reliability; ``ava can`` the bus load, the SIL and the DBC.
+``ava faults`` the control margins and reliability; ``ava can`` the bus load, the SIL and the DBC; ``ava fly``
+the hardware entry point (pre-arm checks over the bus so far).
 
 Exit codes: 0 done; 2 bad input (one line ``ava: error: ...`` on stderr, never a traceback); 3 a run that
 diverged or left its envelope; 130 interrupted (Ctrl-C).
@@ -17,10 +18,10 @@ import sys
 
 from ava_drake.errors import AvaError
 
-from . import bench, campaign, can, compare, faults, sim
+from . import bench, campaign, can, compare, faults, fly, sim
 from ._args import EXIT_CODES_HELP, EXIT_INTERRUPTED, EXIT_USAGE, Parser
 
-SUBCOMMANDS = (sim, compare, campaign, bench, faults, can)
+SUBCOMMANDS = (sim, compare, campaign, bench, faults, can, fly)
 
 
 def build_parser() -> argparse.ArgumentParser:
