@@ -185,6 +185,7 @@ def build_diagram(
         monitor = builder.AddNamedSystem("failure_monitor", FailureMonitor(ctrl_asm, scenario.failures))
         if link is not None:
             builder.Connect(link, monitor.GetInputPort("link_health"))
+            builder.Connect(measured, monitor.GetInputPort("payload_state"))  # predicts a lost node's descent
             builder.Connect(monitor.GetOutputPort("held_thrust"), alloc.GetInputPort("held_thrust"))
         builder.Connect(monitor.GetOutputPort("sub_available"), alloc.GetInputPort("sub_available"))
         safe = builder.AddNamedSystem("safe_mode", SafeModeReference(ctrl_asm))

@@ -26,11 +26,12 @@ import uuid
 import can
 import numpy as np
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import MatrixGain
 
 from ava_drake.errors import AvaInputError
 from ava_drake.params import Assembly
 from ava_drake.scenarios import Scenario
-from ava_drake.state import PAYLOAD_STATE_SIZE
+from ava_drake.state import PAYLOAD_STATE_SIZE, P, V
 from hardware_interface.bridge import CanBridge
 from hardware_interface.bus import FaultSpec, FaultyBus, SimClock, open_bus
 from hardware_interface.codec import Codec
@@ -158,6 +159,11 @@ def add_can_plant(
 
     # ---- SIL plant side: one bus handle per emulated node on the same virtual channel
     sim = add_simulated_plant(builder, asm, scenario, external_setpoints=True)
+    # each node's own height above home and vertical speed (its PX4's EKF): the platform's, above the ground
+    select = np.zeros((2, PAYLOAD_STATE_SIZE))
+    select[0, P.start + 2] = select[1, V.start + 2] = 1.0
+    vz = builder.AddNamedSystem("vertical_estimate", MatrixGain(select))
+    builder.Connect(sim.payload_state, vz.get_input_port())
     nodes = []
     for i, sub in enumerate(asm.subs):
         nb = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
@@ -174,6 +180,7 @@ def add_can_plant(
         builder.Connect(node.GetOutputPort("thrust_setpoint"), ctl.GetInputPort("thrust_setpoint"))
         builder.Connect(dyn.GetOutputPort("sub_state"), node.GetInputPort("sub_state"))
         builder.Connect(sim.systems["thrust_demux"].get_output_port(i), node.GetInputPort("thrust"))
+        builder.Connect(vz.get_output_port(), node.GetInputPort("vertical_estimate"))
         nodes.append(node)
     fmu = builder.AddNamedSystem("fmu_stand_in", FmuStandIn(fmu_period, scenario.initial_payload_state()))
     builder.Connect(sim.payload_state, fmu.GetInputPort("payload_state"))

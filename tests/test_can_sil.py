@@ -619,9 +619,11 @@ def test_can_sil_cli_bad_input_is_one_line():
 def test_a_stale_link_takes_its_node_out_of_the_allocation_where_the_rest_can_fly(telemetry_loss):
     """tetra4 (tolerates one loss) over the bus: node 3's frames vanish both ways from 2 s. The bridge marks its
     link lost 0.1 s later and the failure monitor takes it out of N. It still flies what PX4 flies on setpoint
-    loss — level at its hover share, then 85 % of it after COM_OF_LOSS_T = 1 s — so the allocator commands it
-    exactly that (in case it still hears) and takes that wrench off the other three's task. Measured: errors
-    after the loss 0.048 m and 2.0 deg (with the motors; 0.049 m and 2.0 deg before), as without the fault. On the prototype (n = 3) a stale link does not
+    loss — level at its hover share, then after COM_OF_LOSS_T = 1 s its failsafe descent, whose thrust the
+    monitor predicts from the measured vertical speed — so the allocator commands it exactly that (in case it
+    still hears) and takes that wrench off the other three's task. Measured: errors after the loss 0.048 m and
+    2.0 deg (0.049 m and 2.0 deg with the old 85 % sink, before the motors), as without the fault.
+    On the prototype (n = 3) a stale link does not
     reallocate (no margin without it): see the tests above."""
     from conftest import ASSEMBLIES
 
@@ -636,12 +638,41 @@ def test_a_stale_link_takes_its_node_out_of_the_allocation_where_the_rest_can_fl
     held = np.isclose(cmd[:, k3], hover, atol=1e-9) & (t > 1.0)
     t_out = t[np.argmax(held)]
     assert 2.1 - 2 * PERIOD <= t_out <= 2.1 + 4 * PERIOD
-    t_fs = t[np.argmax(np.isclose(cmd[:, k3], 0.85 * hover, atol=1e-9) & (t > 1.0))]
-    assert np.all(held[(t >= t_out) & (t < t_fs)])
-    assert abs(t_fs - (t_out + 0.9)) <= 2 * PERIOD  # COM_OF_LOSS_T after the last setpoint it heard
+    # level at the hover share until the node's COM_OF_LOSS_T (counted from its last setpoint, about one bridge
+    # timeout before the loss was seen), then its failsafe descent's thrust at the measured v_z (0.857 of the share
+    # while the others hold the platform still: measured)
+    t_fs = t_out - 0.1 + 1.0
+    assert np.all(held[(t >= t_out) & (t < t_fs - PERIOD)])
+    later = t > t_fs + PERIOD
+    frac = cmd[later, k3] / hover
+    assert np.all((0.5 <= frac) & (frac <= 1.5)) and abs(np.median(frac) - (1 - 2 * 0.7 / 9.81)) < 0.01
+    # the node itself: HOLD a few periods after its last setpoint (2 s), its failsafe descent COM_OF_LOSS_T after it
+    node = r.ava.plant.systems["nodes"][k3]
+    modes = {m.name: tm for tm, m in node.mode_log}
+    assert abs(modes["HOLD"] - 2.0) <= 5 * PERIOD and abs(modes["FAILSAFE"] - 3.0) <= 2 * PERIOD, node.mode_log
     e_p, e_R = tracking_errors(r.log)
     after = t >= 2.0
     assert e_p[after].max() < 0.08 and e_R[after].max() < 3.0
     names = [s.get_name() for s in r.ava.diagram.GetSystems()]
     assert "failure_monitor" in names
     assert "failure_monitor" not in [s.get_name() for s in telemetry_loss[0].ava.diagram.GetSystems()]
+
+
+@pytest.mark.slow
+def test_every_setpoint_cut_lands_the_assembly_at_the_land_speed():
+    """The central goes silent at 2 s (every setpoint lost, telemetry still flowing): each node holds its last
+    state, enters its failsafe COM_OF_LOSS_T = 1 s after its last setpoint (measured 3.002 s, all three), and
+    descends level at MPC_LAND_SPEED on its own vertical-speed estimate; the assembly comes down at 0.69 m/s and
+    the run ends LANDED on the floor (touchdown at most 1 m/s), not COMPLETE in mid-fall. (Before this the nodes
+    sank at 85 % of their hover thrust and the platform fell through z = 0 at 4.3 m/s, still accelerating.)"""
+    asm = load_assembly("prototype")
+    spec, _ = parse_faults(["outage=2:100", "send-only"])
+    r = run_sil(asm, load_scenario("hover"), "tlc", duration=8.0, faults=spec)
+    assert r.status is ExitStatus.LANDED, r.message
+    for node in r.ava.plant.systems["nodes"]:
+        modes = {m.name: tm for tm, m in node.mode_log}
+        assert 2.0 < modes["FAILSAFE"] <= 2.0 + 1.0 + 0.1, node.mode_log  # within COM_OF_LOSS_T + 0.1 s
+    t, vz = r.log["t"], r.log["v0"][:, 2]
+    assert vz.min() > -1.0  # never faster than 1 m/s down (measured 0.688)
+    assert abs(vz[t > 4.0].mean() + 0.7) < 0.1  # the land speed
+    assert -1.0 <= vz[-1] < -0.5  # the touchdown speed the run reports

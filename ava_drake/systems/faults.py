@@ -7,12 +7,26 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from ..params import Assembly
 from ..rotations import quat_to_rotmat, rotmat_to_quat, rotmat_to_rpy, rpy_to_rotmat
-from ..state import PAYLOAD_STATE_SIZE, REFERENCE_SIZE, P, Q
+from ..state import PAYLOAD_STATE_SIZE, REFERENCE_SIZE, P, Q, V
 
 # What a PX4 node does when its setpoints stop (offboard loss, DESIGN.md §5; the SIL's NodeEmulator does the same):
 HOLD_THRUST_FRACTION = 1.0  # of its hover share m_t g / n, level, until COM_OF_LOSS_T
-FAILSAFE_THRUST_FRACTION = 0.85  # of its hover share, level, after COM_OF_LOSS_T: a slow sink
+# after COM_OF_LOSS_T: a controlled descent at MPC_LAND_SPEED on the node's own vertical-speed estimate, whose
+# steady thrust is the hover share again (hardware_interface.node: the thrust around it follows the speed error)
+FAILSAFE_THRUST_FRACTION = 1.0
 COM_OF_LOSS_T = 1.0  # s, PX4's offboard-loss timeout before the failsafe action
+MPC_LAND_SPEED = 0.7  # m/s, PX4's landing descent speed
+LAND_DETECT_SPEED = 0.1  # m/s: |v_z| below this, below LAND_DETECT_HEIGHT, ...
+LAND_DETECT_HEIGHT = 0.3  # m above home (the node's own altitude estimate)
+LAND_DETECT_TIME = 1.0  # s: ... for this long, after descending, is a landing (then the node disarms)
+DESCENT_GAIN = 2.0  # 1/s: the failsafe descent's vertical-speed loop
+
+
+def descent_thrust_fraction(vz: float | np.ndarray, gravity: float = 9.81) -> float | np.ndarray:
+    """The failsafe descent's thrust, as a fraction of the hover share, at vertical speed ``vz`` (m/s, up):
+    ``1 + K (−MPC_LAND_SPEED − v_z) / g`` within [0.5, 1.5], K = ``DESCENT_GAIN``. The node flies it on its own
+    vertical-speed estimate; the central's :class:`FailureMonitor` predicts it from the measured state."""
+    return np.clip(1.0 + DESCENT_GAIN * (-MPC_LAND_SPEED - np.asarray(vz, dtype=float)) / gravity, 0.5, 1.5)
 
 
 class FailureMonitor(LeafSystem):
@@ -34,12 +48,15 @@ class FailureMonitor(LeafSystem):
     link: a node whose telemetry comes back is used again.
 
     A node that lost its link still flies: PX4 holds it level at its hover share of the thrust,
-    then after ``COM_OF_LOSS_T`` sinks at 85 % of it. ``held_thrust`` reports that expected thrust
+    then after ``COM_OF_LOSS_T`` descends at ``MPC_LAND_SPEED``, at about the same thrust. ``held_thrust``
+    reports that expected thrust
     (the allocators command the same to the node, in case it still hears them, and take its
     wrench off the others' task); a motor failure holds nothing.
 
     Input ports:
       - ``link_health`` (n): 1 while a node's telemetry is fresh, 0 once stale; optional (all 1).
+      - ``payload_state`` (13): the measured payload state, optional: with it, a node in its failsafe descent
+        is predicted to hold :func:`descent_thrust_fraction` of its share at the measured v_z (else the share).
 
     Output ports:
       - ``sub_available`` (n): 1 while a sub-aircraft is believed to work, 0 once its loss is detected.
@@ -56,7 +73,9 @@ class FailureMonitor(LeafSystem):
         self._grace = float(link_grace)  # s
         self._timeout = float(link_timeout)  # s, the bridge's telemetry timeout (a loss is seen this late)
         self._hover = assembly.m_t * assembly.gravity / n  # N
+        self._g = assembly.gravity
         self._link = self.DeclareVectorInputPort("link_health", n)
+        self._x = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
         self._lost_since = self.DeclareDiscreteState(BasicVector(np.full(n, np.inf)))  # s, link loss seen
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / 256.0, 0.0, self._update)
         self.DeclareVectorOutputPort(
@@ -85,7 +104,12 @@ class FailureMonitor(LeafSystem):
         t = context.get_time()
         since = context.get_discrete_state(self._lost_since).get_value()
         # PX4 counts COM_OF_LOSS_T from its last setpoint, about one bridge timeout before the loss was seen
-        fraction = np.where(t - since > COM_OF_LOSS_T - self._timeout, FAILSAFE_THRUST_FRACTION, HOLD_THRUST_FRACTION)
+        descent = (
+            descent_thrust_fraction(self._x.Eval(context)[V][2], self._g)
+            if self._x.HasValue(context)
+            else FAILSAFE_THRUST_FRACTION
+        )
+        fraction = np.where(t - since > COM_OF_LOSS_T - self._timeout, descent, HOLD_THRUST_FRACTION)
         holding = self._link_lost(context) & (t < self._detect)  # a motor failure holds nothing
         output.SetFromVector(np.where(holding, fraction * self._hover, 0.0))
 
