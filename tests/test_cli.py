@@ -368,7 +368,7 @@ def test_bare_ava_prints_the_usage_and_exits_2(tmp_path):
     assert proc.stderr == ""
     assert proc.stdout.startswith("usage: ava [-h] COMMAND ...")
     commands = re.findall(r"^    (\w+)\s", proc.stdout, flags=re.M)
-    assert commands == ["sim", "compare", "campaign", "bench", "faults", "can"]
+    assert commands == ["sim", "compare", "campaign", "bench", "faults", "can", "fly"]
 
 
 def test_unwritable_log_is_one_line_naming_the_path_exit_2(ava, tmp_path):
@@ -433,7 +433,7 @@ def test_ctrl_c_before_the_run_starts_is_one_line_exit_130(monkeypatch, capsys, 
 
 # --------------------------------------------------------------------------- help and exit codes
 
-SUBCOMMANDS = ("sim", "compare", "campaign", "bench", "faults", "can")
+SUBCOMMANDS = ("sim", "compare", "campaign", "bench", "faults", "can", "fly")
 
 
 def test_help_lists_every_subcommand_and_the_exit_codes(ava):
