@@ -382,6 +382,7 @@ class MavlinkLink:
         self.read_errors = RejectCounter()
         self.write_errors = RejectCounter()
         self.sent = 0
+        self.bytes_sent = 0  # bytes the transport took (frames and raw)
         self.tx_dropped = 0
         self.closed = False  # the stream ended (EOF / EIO): nothing more will be read
         self._closing = False
@@ -519,6 +520,7 @@ class MavlinkLink:
             if n <= 0:
                 return
             del self._tx[:n]
+            self.bytes_sent += n
 
     @property
     def tx_pending(self) -> int:
@@ -537,6 +539,7 @@ class MavlinkLink:
                 read_errors=dict(self.read_errors.by_reason),
                 write_errors=dict(self.write_errors.by_reason),
                 sent=self.sent,
+                bytes_sent=self.bytes_sent,
                 tx_dropped=self.tx_dropped,
                 tx_pending=len(self._tx),
                 closed=self.closed,

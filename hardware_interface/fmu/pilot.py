@@ -22,9 +22,10 @@ above). From
 **Mapping** (PX4's Position mode, in the setpoint's heading): with ψ the setpoint's yaw (ENU, from east),
 forward = (cos ψ, sin ψ, 0) and right = (sin ψ, -cos ψ, 0);
 ``v_d = max_speed_xy (forward·f + right·r) + max_speed_z up·e3`` (m/s), ``ψ̇_d = -max_yaw_rate · yaw_right``
-(rad/s). Every update the setpoint moves by the previous command times the elapsed time (forward Euler):
-``p_d += v_d dt``, ``ψ_d += ψ̇_d dt`` (wrapped to (-π, π]). ``p_d`` stays within ``hold_position ± leash``
-(m per axis, default 5, 5, 2); an axis at its limit has v_d = 0 in the output.
+(rad/s). The update at ``t_k`` sets the command from the newest sticks; between updates the setpoint moves
+with it: ``p_d(t) = p_k + v_k (t - t_k)``, ``ψ_d(t) = ψ_k + ψ̇_k (t - t_k)`` (wrapped to (-π, π]), so the
+reference is continuous, and ``p_{k+1} = p_d(t_{k+1})``. ``p_d`` stays within ``hold_position ± leash`` (m per
+axis, default 5, 5, 2); an axis at its limit has v_d = 0 from the next update on.
 
 **Staleness.** Until the first valid pilot message, and once the newest is older than ``stale_after`` (s,
 default 0.5 = PX4's COM_RC_LOSS_T), the sticks count as centred: the setpoint holds where it is (v_d = 0,
@@ -162,8 +163,8 @@ class PilotReferenceSource(LeafSystem):
 
     Output ports:
       - ``reference`` (19): p_d (m), v_d (m/s), a_d = 0 (m/s²), world ENU; q_WD = yaw ψ_d about +z
-        (w, x, y, z); w_WD_D = (0, 0, ψ̇_d) (rad/s); alpha_WD_D = 0 (``ava_drake.state`` REF_*).
-        Sample-and-hold.
+        (w, x, y, z); w_WD_D = (0, 0, ψ̇_d) (rad/s); alpha_WD_D = 0 (``ava_drake.state`` REF_*). p_d and ψ_d
+        move on with the held command between updates (depends on time).
       - ``pilot_status`` (2): [0] age of the newest valid pilot message (s, local clock; +inf before the
         first), [1] fresh (1.0 while the age is ≤ ``stale_after``). Depends on time.
 
@@ -245,7 +246,7 @@ class PilotReferenceSource(LeafSystem):
         self._xd = self.DeclareDiscreteState(BasicVector(x0))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareVectorOutputPort(
-            "reference", REFERENCE_SIZE, self._calc_ref, prerequisites_of_calc={self.xd_ticket()}
+            "reference", REFERENCE_SIZE, self._calc_ref, prerequisites_of_calc={self.xd_ticket(), self.time_ticket()}
         )
         self.DeclareVectorOutputPort(
             "pilot_status", 2, self._calc_status, prerequisites_of_calc={self.xd_ticket(), self.time_ticket()}
@@ -310,8 +311,7 @@ class PilotReferenceSource(LeafSystem):
         # move the setpoint by the command held since the previous update
         dt = 0.0 if math.isnan(x[_TPREV]) else max(t - x[_TPREV], 0.0)
         lo, hi = self.hold_position - self._leash, self.hold_position + self._leash
-        x[_P] = np.clip(x[_P] + x[_V] * dt, lo, hi)
-        x[_YAW] = _wrap(x[_YAW] + x[_YR] * dt)
+        x[_P], x[_YAW] = self._advance(x, dt)
         x[_TPREV] = t
         if t - x[_TIN] <= self.stale_after:
             v, yr = self.velocity_command(Sticks(*x[_S]), x[_YAW])
@@ -326,13 +326,20 @@ class PilotReferenceSource(LeafSystem):
 
     # ------------------------------------------------------------------ outputs
 
+    def _advance(self, x: np.ndarray, dt: float) -> tuple[np.ndarray, float]:
+        """The setpoint ``dt`` (s) after the update that left the discrete state ``x``."""
+        p = np.clip(x[_P] + x[_V] * dt, self.hold_position - self._leash, self.hold_position + self._leash)
+        return p, _wrap(x[_YAW] + x[_YR] * dt)
+
     def _calc_ref(self, context, output) -> None:
         x = context.get_discrete_state(self._xd).get_value()
+        dt = 0.0 if math.isnan(x[_TPREV]) else max(context.get_time() - x[_TPREV], 0.0)
+        p, yaw = self._advance(x, dt)
         ref = np.zeros(REFERENCE_SIZE)
-        ref[REF_P] = x[_P]
+        ref[REF_P] = p
         ref[REF_V] = x[_V]
         ref[REF_A] = 0.0
-        h = 0.5 * x[_YAW]
+        h = 0.5 * yaw
         ref[REF_Q] = (math.cos(h), 0.0, 0.0, math.sin(h))
         ref[REF_W] = (0.0, 0.0, x[_YR])
         ref[REF_ALPHA] = 0.0
