@@ -41,9 +41,11 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pymavlink.dialects.v20 import common as mavlink2
 
+from ava_drake.errors import AvaInputError
 from ava_drake.params import load_assembly
-from ava_drake.rotations import quat_to_rotmat, rotation_angle, rotmat_to_quat, rpy_to_rotmat
+from ava_drake.rotations import quat_to_rotmat, rotmat_to_quat, rpy_to_rotmat
 from ava_drake.state import REF_P, REF_Q, REF_V, REF_W, payload_state
+from hardware_interface import codec
 from hardware_interface.fmu import (
     BadQuaternionError,
     FmuEncoder,
@@ -91,8 +93,14 @@ def _odometry(mav, t_s, p=(0.0, 0.0, 0.0), q=(1.0, 0.0, 0.0, 0.0), v=(0.0, 0.0, 
     return mav.odometry_encode(round(t_s * 1e6), frame, child, *p, list(q), *v, *w, NAN_COV, NAN_COV, **kw)
 
 
+def _angle(Ra, Rb) -> float:
+    """The angle (rad) between two rotations, accurate near 0 (acos of the trace is not: ~2e-8 rad floor):
+    ‖Ra - Rb‖_F = 2√2 sin(θ/2)."""
+    return 2.0 * math.asin(min(np.linalg.norm(np.asarray(Ra) - np.asarray(Rb)) / (2.0 * math.sqrt(2.0)), 1.0))
+
+
 def _same_rotation(qa, qb) -> float:
-    return rotation_angle(quat_to_rotmat(qa).T @ quat_to_rotmat(qb))
+    return _angle(quat_to_rotmat(qa), quat_to_rotmat(qb))
 
 
 # --------------------------------------------------------------------------- the frame change, by hand
@@ -111,13 +119,24 @@ def test_ned_frd_to_enu_flu_by_hand():
     for phi, theta, psi in [(0.3, 0.0, 0.0), (0.0, 0.4, 0.0), (0.0, 0.0, 1.1), (0.2, -0.5, 2.9), (-1.2, 0.7, -2.0)]:
         q_NF = rotmat_to_quat(rpy_to_rotmat([phi, theta, psi]))
         q_EL = quat_ned_frd_to_enu_flu(q_NF)
-        assert rotation_angle(quat_to_rotmat(q_EL).T @ rpy_to_rotmat([phi, -theta, math.pi / 2 - psi])) < 1e-12
+        assert _angle(quat_to_rotmat(q_EL), rpy_to_rotmat([phi, -theta, math.pi / 2 - psi])) < 1e-12
         assert _same_rotation(quat_enu_flu_to_ned_frd(q_EL), q_NF) < 1e-12  # and back
     # the rates follow the attitude: ω in FLU rotates into the world as ω in FRD does into NED
     q_NF = rotmat_to_quat(rpy_to_rotmat([0.2, -0.5, 2.9]))
     w_F = np.array([0.3, -0.7, 1.1])
     q_EL, w_L = attitude_to_enu(q_NF, w_F)
     np.testing.assert_allclose(quat_to_rotmat(q_EL) @ w_L, ned_to_enu(quat_to_rotmat(q_NF) @ w_F), atol=1e-14)
+
+
+def test_the_mavlink_frame_change_agrees_with_the_can_codecs():
+    """Two boundaries speak PX4's frames (the CAN codec, this link): they must agree on the same attitude."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q_NF = rotmat_to_quat(rpy_to_rotmat(rng.uniform(-3, 3, 3)))
+        R_EL = codec.ned_frd_to_enu_flu(quat_to_rotmat(q_NF))
+        assert _angle(R_EL, quat_to_rotmat(quat_ned_frd_to_enu_flu(q_NF))) < 1e-12
+        w = rng.normal(size=3)
+        np.testing.assert_array_equal(codec.flu_to_frd(w), frd_to_flu(w))
 
 
 def test_odometry_frames_velocity_and_refusals():
@@ -399,6 +418,20 @@ def test_corrupted_bytes_between_good_messages(pty_link):
     assert link["bytes_in_frames"] == n_good * 242 and link["bytes_pending"] == 0  # v2 trims trailing zeros
 
 
+def test_a_bogus_header_does_not_swallow_the_good_frame_behind_it():
+    """Why the link frames itself: pymavlink's robust parser drops the whole length a bad header claims."""
+    mav = mavlink2.MAVLink(None, 1, 1)
+    good = mav.heartbeat_encode(2, 12, 0, 0, 0).pack(mav)
+    bogus = bytes([0xFD, 30, 0, 0, 0, 1, 1, 0, 0, 0])  # claims a 30-byte HEARTBEAT: its CRC will fail
+    data = bogus + good + bytes(40)
+    robust = mavlink2.MAVLink(None)
+    robust.robust_parsing = True
+    assert [m.get_type() for m in robust.parse_buffer(data)] == ["BAD_DATA", "BAD_DATA"]  # the heartbeat lost
+    fr = MavlinkFramer()
+    assert [m.get_type() for m in fr.feed(data)] == ["HEARTBEAT"]
+    assert fr.stats()["bad_frames"] == {"crc": 1} and fr.bytes_discarded == len(data) - len(good)
+
+
 def test_framer_fuzz_in_random_chunks_accounts_for_every_byte():
     rng = np.random.default_rng(1)
     data = rng.integers(0, 256, 100_000, dtype=np.uint8).tobytes()
@@ -491,7 +524,7 @@ def test_close_twice_and_a_vanished_fmu_end():
     pair.close()
     pair.close()
     link = open_fmu_pty_link(threaded=True)
-    os.close(link.pty.master_fd)  # the FMU's end disappears (a USB cable pulled)
+    link.pty.close_master()  # the FMU's end disappears (a USB cable pulled)
     deadline = time.monotonic() + 5.0
     while link.host.reader_alive and time.monotonic() < deadline:
         time.sleep(0.01)
@@ -500,6 +533,26 @@ def test_close_twice_and_a_vanished_fmu_end():
     link.close()
     link.close()
     assert not link.host.send(_odometry(link.host.mav, 0.0))  # a closed link refuses quietly
+
+
+def test_device_paths_with_a_baud_rate_and_a_missing_device():
+    with open_pty() as pair:
+        link = MavlinkLink(f"{pair.device}:921600", threaded=False)  # as a serial port: path and baud
+        try:
+            box = link.subscribe(["ODOMETRY"])
+            mav = mavlink2.MAVLink(None, 1, 1)
+            os.write(pair.master_fd, _odometry(mav, 1.0).pack(mav))
+            deadline = time.monotonic() + 5.0
+            while not (got := (link.poll(), box.drain())[1]) and time.monotonic() < deadline:
+                time.sleep(0.001)
+            assert len(got) == 1
+        finally:
+            link.close()
+    with pytest.raises(AvaInputError, match="cannot open the serial device"):
+        MavlinkLink("/dev/ava-no-such-fmu", threaded=False)
+    with pytest.raises(AvaInputError, match="baud"):
+        with open_pty() as pair:
+            MavlinkLink(f"{pair.device}:12345", threaded=False)
 
 
 def test_a_pymavlink_connection_string_udp_loopback():

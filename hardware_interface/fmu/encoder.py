@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
@@ -41,7 +42,7 @@ MESSAGES = ("odometry", "attitude_quaternion", "local_position_ned")
 
 
 def encode_state(
-    mav,  # noqa: ANN001 - a pymavlink MAVLink instance (its *_encode methods build the messages)
+    mav: Any,  # a pymavlink MAVLink instance: its *_encode methods build the messages
     x: np.ndarray,
     r_FC_P: np.ndarray,
     t: float,

@@ -30,11 +30,20 @@ class PtyPair:
         if self._closed:
             return
         self._closed = True
-        for fd in (self.master_fd, self.slave_fd):
+        fds, self.master_fd, self.slave_fd = (self.master_fd, self.slave_fd), -1, -1
+        for fd in fds:
+            if fd < 0:
+                continue  # its user closed it and said so (set it to -1): the number may be reused by now
             try:
                 os.close(fd)
             except OSError:
-                pass  # already closed by its user: nothing left to release
+                pass  # already closed: nothing left to release
+
+    def close_master(self) -> None:
+        """Close the FMU's end only (a USB cable pulled): the host's reads then end with EIO / end of file."""
+        fd, self.master_fd = self.master_fd, -1
+        if fd >= 0:
+            os.close(fd)
 
     def __enter__(self) -> PtyPair:
         return self
