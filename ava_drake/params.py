@@ -146,6 +146,7 @@ class Assembly:
     px4: Px4Gains
     tlc: TlcGains
     source: str = "<built>"
+    fmu_position_P: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, the FMU in F2, from the payload COM
     # derived (filled by __post_init__)
     m_t: float = field(init=False)  # kg
     h_c: np.ndarray = field(init=False)  # m, AVA COM in F2
@@ -281,6 +282,7 @@ def _build(data: dict, source: str) -> Assembly:
     pl = r.child("payload")
     payload_mass = pl.number("mass", positive=True, unit="kg")
     payload_inertia = pl.inertia("inertia")
+    fmu_position = pl.array("fmu_position", (3,), [0.0, 0.0, 0.0], unit="m, the FMU in the payload frame")
     pl.finish()
 
     defaults = r.raw("sub_aircraft_defaults", {})
@@ -417,7 +419,7 @@ def _build(data: dict, source: str) -> Assembly:
     t.finish()
     r.finish()
 
-    asm = Assembly(name, gravity, payload_mass, payload_inertia, tuple(subs), px4, tlc, source)
+    asm = Assembly(name, gravity, payload_mass, payload_inertia, tuple(subs), px4, tlc, source, fmu_position)
     rank = int(np.linalg.matrix_rank(asm.N, tol=1e-9 * max(1.0, float(np.abs(asm.N).max()))))
     if rank < 6:
         raise AssemblyError(

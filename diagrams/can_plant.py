@@ -35,6 +35,7 @@ from ava_drake.state import PAYLOAD_STATE_SIZE, P, V
 from hardware_interface.bridge import CanBridge
 from hardware_interface.bus import FaultSpec, FaultyBus, SimClock, open_bus
 from hardware_interface.codec import Codec
+from hardware_interface.fmu import FmuEncoder, FmuStateSource, open_fmu_pty_link
 from hardware_interface.node import NodeEmulator
 
 from .plants import PlantPorts, add_simulated_plant
@@ -114,6 +115,7 @@ def add_can_plant(
     fmu_period: float = 1.0 / 512.0,
     state_source: LeafSystem | None = None,
     restarts: list[tuple[int, float]] | None = None,
+    fmu: str = "standin",
 ) -> PlantPorts:
     """Add the CAN bridge (and in SIL the emulated sub-aircraft); returns ``PlantPorts``.
 
@@ -121,7 +123,13 @@ def add_can_plant(
     setpoints and telemetry every 1/128 s with the FMU state at 1/128 s gave 2.1x the pure
     simulation's error; 1/256 s and the FMU at 1/512 s gave 1.24x. At 1/256 s a node costs 3
     frames a period: 37 % bus load for n = 3 at 1 Mbit/s (``ava can busload --rate 256``).
+
+    ``fmu`` (SIL): ``"standin"`` samples the emulated plant's state directly (:class:`FmuStandIn`); ``"mavlink"``
+    runs the real path: the plant's state → MAVLink v2 ``ODOMETRY`` (``hardware_interface.fmu.FmuEncoder``) → a
+    pty → :class:`hardware_interface.fmu.FmuStateSource`, which converts it back to ENU/FLU at the COM.
     """
+    if fmu not in ("standin", "mavlink"):
+        raise AvaInputError(f"fmu '{fmu}': choose 'standin' or 'mavlink'")
 
     codec = Codec(asm, role="central")
     node_codec = Codec(asm, role="node")
@@ -182,13 +190,24 @@ def add_can_plant(
         builder.Connect(sim.systems["thrust_demux"].get_output_port(i), node.GetInputPort("thrust"))
         builder.Connect(vz.get_output_port(), node.GetInputPort("vertical_estimate"))
         nodes.append(node)
-    fmu = builder.AddNamedSystem("fmu_stand_in", FmuStandIn(fmu_period, scenario.initial_payload_state()))
-    builder.Connect(sim.payload_state, fmu.GetInputPort("payload_state"))
+    if fmu == "mavlink":  # the real path over a pty: what the onboard computer reads from the FMU's USB port
+        link = open_fmu_pty_link()
+        closers.append(link.close)
+        p_PF = asm.fmu_position_P
+        enc = builder.AddNamedSystem("fmu_mavlink_encoder", FmuEncoder(link.fmu, asm, p_PF, period=fmu_period))
+        builder.Connect(sim.payload_state, enc.GetInputPort("payload_state"))
+        fmu_sys = builder.AddNamedSystem(
+            "fmu_state_source",
+            FmuStateSource(link.host, asm, p_PF, period=fmu_period, no_estimate_state=scenario.initial_payload_state()),
+        )
+    else:
+        fmu_sys = builder.AddNamedSystem("fmu_stand_in", FmuStandIn(fmu_period, scenario.initial_payload_state()))
+        builder.Connect(sim.payload_state, fmu_sys.GetInputPort("payload_state"))
     systems = dict(sim.systems, bridge=bridge, bus=bus, nodes=nodes, clock=clock)
     return PlantPorts(
         attitude_command=bridge.GetInputPort("attitude_command"),
         thrust_command=bridge.GetInputPort("thrust_command"),
-        payload_state=fmu.GetOutputPort("payload_state"),
+        payload_state=fmu_sys.GetOutputPort("payload_state"),
         sub_states=sim.sub_states,
         thrust=sim.thrust,
         torque=sim.torque,
