@@ -16,8 +16,8 @@ from ava_drake.rotations import quat_to_rotmat, rotmat_to_quat
 from .bus import SimClock
 from .codec import Codec
 from .errors import ProtocolError
-from .ids import CENTRAL_NODE_ID
-from .link import CounterTracker, RejectCounter
+from .ids import CENTRAL_NODE_ID, PROTOCOL_VERSION, central_rx_filters
+from .link import BusErrorCounter, CounterTracker, NodeIdentity, RejectCounter, receive_age
 from .messages import AttTelem, Heartbeat, RateTelem
 
 
@@ -33,6 +33,7 @@ class _Latest:
     uptime: float | None = None
     mode: int = 0
     health: int = 0
+    rx_time: float = 0.0  # receive timestamp (msg.timestamp) of the newest accepted attitude frame
 
 
 class TelemetryStore(can.Listener):
@@ -48,8 +49,14 @@ class TelemetryStore(can.Listener):
         self.restarts = dict.fromkeys(node_ids, 0)
         self.received = 0
         self.ignored = 0  # valid frames not meant for the central computer (e.g. its own setpoints)
+        self.bus_errors = BusErrorCounter()  # the bus's error frames: bus-off, error-passive, warnings
+        self.identity = NodeIdentity(PROTOCOL_VERSION)  # each node's unique ID and version (HEARTBEAT)
 
     def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_error_frame:  # SocketCAN reports controller and bus errors as error frames: counted
+            with self.lock:
+                self.bus_errors.add(msg)
+            return
         try:
             m = self.codec.decode(msg)
         except ProtocolError as e:
@@ -69,14 +76,16 @@ class TelemetryStore(can.Listener):
                     node.q_WB = rotmat_to_quat(m.R_WB)
                     node.thrust = m.thrust
                     node.att_seq += 1
+                    node.rx_time = msg.timestamp
             elif isinstance(m, RateTelem):
                 if self.rate_counters.accept(("rate", m.node_id), m.counter):
                     node.w_B = np.asarray(m.w_B, dtype=float)
                     node.health = m.health
                     node.rate_seq += 1
             elif isinstance(m, Heartbeat):
-                if node.uptime is not None and m.uptime_s < node.uptime:
-                    # uptime went backwards: the node restarted; its counters start afresh
+                other_board = self.identity.observe(m.node_id, m.unique_id, m.protocol_version) == "changed"
+                if other_board or (node.uptime is not None and m.uptime_s < node.uptime):
+                    # uptime went backwards (or another board answers): the node restarted; counters start afresh
                     self.restarts[m.node_id] += 1
                     self.counters.reset(("att", m.node_id))
                     self.rate_counters.reset(("rate", m.node_id))
@@ -91,7 +100,9 @@ class TelemetryStore(can.Listener):
     def snapshot(self) -> list[_Latest]:
         with self.lock:
             return [
-                _Latest(n.q_WB.copy(), n.w_B.copy(), n.thrust, n.att_seq, n.rate_seq, n.uptime, n.mode, n.health)
+                _Latest(
+                    n.q_WB.copy(), n.w_B.copy(), n.thrust, n.att_seq, n.rate_seq, n.uptime, n.mode, n.health, n.rx_time
+                )
                 for n in self.nodes.values()
             ]
 
@@ -158,6 +169,7 @@ class CanBridge(LeafSystem):
         self.timeout = telemetry_timeout
         self.clock = clock or SimClock()
         self.store = TelemetryStore(self.codec, self.node_ids)
+        bus.set_filters(central_rx_filters(self.node_ids))  # only its nodes' frames: in the kernel on SocketCAN
         self.notifier = can.Notifier(bus, [self.store], timeout=0.01) if notifier else None
         n = assembly.n
         self._n = n
@@ -234,7 +246,7 @@ class CanBridge(LeafSystem):
                 s[4:7] = latest.w_B
                 s[7] = latest.thrust
                 s[8] = latest.att_seq
-                s[9] = t
+                s[9] = t - receive_age(latest.rx_time)  # when it was received, not when this update saw it
             was_ok = s[10] > 0.5
             ok = (t - s[9]) <= self.timeout
             if was_ok and not ok:
@@ -278,6 +290,8 @@ class CanBridge(LeafSystem):
             "restarts": dict(st.restarts),
             "link_losses": self.link_losses,
             "notifier_alive": self.notifier is None or self.notifier.exception is None,
+            "bus_errors": st.bus_errors.as_dict(),
+            "identity": st.identity.as_dict(),
         }
 
     DRAIN_LIMIT = 100_000  # frames read at most when closing (a bus still being written to cannot hold us)

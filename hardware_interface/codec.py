@@ -43,11 +43,14 @@ from .ids import (
     ID_MASK_29,
     NODE_MASK,
     PAYLOAD_LENGTH,
+    PROTOCOL_VERSION,
     Direction,
     Health,
     Mode,
     MsgType,
+    central_unique_id,
     frame_id,
+    sil_unique_id,
 )
 from .link import RejectCounter
 from .messages import ArmMode, AttTelem, Decoded, Heartbeat, RateTelem, Setpoint
@@ -215,6 +218,10 @@ class Codec:
             db = cantools.database.load_file(str(dbc_path))
         except (OSError, cantools.database.UnsupportedDatabaseFormatError) as e:
             raise ProtocolError(f"cannot load the Swarmlink DBC '{dbc_path}': {e}") from None
+        if db.version != f"swarmlink {PROTOCOL_VERSION}":
+            raise ProtocolError(
+                f"{dbc_path}: VERSION {db.version!r} is not this codec's protocol, 'swarmlink {PROTOCOL_VERSION}'"
+            )
         self._thrust_max: dict[int, float] = {s.node_id: float(s.thrust_max) for s in assembly.subs}
         self._node_list = ", ".join(str(n) for n in sorted(self._thrust_max))
         self._specs: dict[MsgType, _Spec] = {}
@@ -358,24 +365,37 @@ class Codec:
         return self._frame(self._rate, node_id, {"p": p, "q": q, "r": r, "health": h, "counter": c})
 
     def encode_heartbeat(
-        self, node_id: int, uptime_s: int, health: Health | int, mode: Mode | int, vendor_status: int = 0
+        self,
+        node_id: int,
+        uptime_s: int,
+        health: Health | int,
+        mode: Mode | int,
+        unique_id: int | None = None,
+        protocol_version: int = PROTOCOL_VERSION,
     ) -> can.Message:
         """HEARTBEAT of node ``node_id`` (or of the central: ``CENTRAL_NODE_ID`` = 0).
 
-        ``uptime_s``: whole seconds since boot (0..2**32-1); ``health`` 0..3; ``mode`` 0..4;
-        ``vendor_status`` 0..65535.
+        ``uptime_s``: whole seconds since boot (0..2**24-1); ``health`` 0..3; ``mode`` 0..4; ``unique_id``:
+        the sender's 32-bit unique ID, by default this computer's (:func:`~.ids.central_unique_id`) for
+        node 0 and the emulated node's (:func:`~.ids.sil_unique_id`) for a quadrotor (the Python codec
+        sends a quadrotor's heartbeat only when it emulates one); ``protocol_version`` 0..7, this one's by
+        default (another only to test a receiver).
         """
         name = "HEARTBEAT"
         if isinstance(node_id, bool) or node_id != CENTRAL_NODE_ID:
             node_id = self._node(name, node_id)
         else:
             node_id = CENTRAL_NODE_ID
+        if unique_id is None:
+            unique_id = central_unique_id() if node_id == CENTRAL_NODE_ID else sil_unique_id(node_id)
         rg = self._hb.ranges
         u = _int(name, "uptime_s", uptime_s, 0, int(rg["uptime_s"][1]))
         h = _int(name, "health", health, 0, int(rg["health"][1]))
         m = _int(name, "mode", mode, 0, int(rg["mode"][1]))
-        v = _int(name, "vendor_status", vendor_status, 0, int(rg["vendor_status"][1]))
-        return self._frame(self._hb, node_id, {"uptime_s": u, "health": h, "mode": m, "vendor_status": v})
+        uid = _int(name, "unique_id", unique_id, 0, int(rg["unique_id"][1]))
+        v = _int(name, "protocol_version", protocol_version, 0, int(rg["protocol_version"][1]))
+        values = {"unique_id": uid, "uptime_s": u, "health": h, "mode": m, "protocol_version": v}
+        return self._frame(self._hb, node_id, values)
 
     # ----------------------------------------------------------------- decoder
 
@@ -396,7 +416,7 @@ class Codec:
             if not 0 <= aid <= ID_MASK_29:
                 raise UnknownFrameError(f"arbitration ID 0x{aid:X} is not a 29-bit ID")
             raise UnknownFrameError(
-                f"frame 0x{aid:08X} (priority {aid >> 24}, type 0x{(aid >> 8) & 0xFFFF:04X}, bit 7 "
+                f"frame 0x{aid:08X} (priority {aid >> 24}, type {(aid >> 8) & 0xFFFF}, bit 7 "
                 f"{(aid >> 7) & 1}) is no Swarmlink message"
             )
         spec, build = entry
@@ -455,4 +475,6 @@ class Codec:
         return RateTelem(node, w, Health(v["health"]), v["counter"])
 
     def _build_heartbeat(self, node: int, v: dict) -> Heartbeat:
-        return Heartbeat(node, v["uptime_s"], Health(v["health"]), Mode(v["mode"]), v["vendor_status"])
+        return Heartbeat(
+            node, v["uptime_s"], Health(v["health"]), Mode(v["mode"]), v["unique_id"], v["protocol_version"]
+        )

@@ -64,10 +64,11 @@ class Heartbeat:
 
     msg_type: ClassVar[MsgType] = MsgType.HEARTBEAT
     node_id: int
-    uptime_s: int  # s since the sender booted
+    uptime_s: int  # s since the sender booted (0..2**24 - 1)
     health: Health
     mode: Mode
-    vendor_status: int  # 0..65535
+    unique_id: int  # the sender's 32-bit unique ID (0..2**32 - 1)
+    protocol_version: int  # the Swarmlink version it speaks (ids.PROTOCOL_VERSION is this one's), 0..7
 
 
 Decoded = Setpoint | ArmMode | AttTelem | RateTelem | Heartbeat

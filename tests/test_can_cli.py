@@ -22,7 +22,7 @@ def test_can_dbc_for_quad4_decodes_node_4s_setpoint_with_cantools(tmp_path, caps
     """quad4 has nodes 1..4; node 4 exists in no other DBC of the repository's tests. A real ATT_SETPOINT frame for
     it (the codec's) decodes with cantools from the written file alone, by frame ID:
 
-    - ID: priority 2 << 24 | type 0x0A10 << 8 | node 4 = 0x020A1004, named ATT_SETPOINT_N4;
+    - ID: priority 2 << 24 | type 20642 << 8 | node 4 = 0x0250A204, named ATT_SETPOINT_N4;
     - attitude: FLU body yawed 30 deg from East (ENU) faces 60 deg from North, so NED yaw = pi/2 - pi/6 = pi/3 =
       1.0472 rad to the wire's 1e-4 rad; roll = pitch = 0;
     - thrust 10 N of node 4's thrust_max, normalised, to the 12-bit quantum 1/4095; counter 9 as sent.
@@ -38,8 +38,8 @@ def test_can_dbc_for_quad4_decodes_node_4s_setpoint_with_cantools(tmp_path, caps
     tmax = next(s.thrust_max for s in asm.subs if s.node_id == 4)
     R = RotationMatrix.MakeZRotation(math.radians(30.0)).matrix()  # (pydrake, not the codec's rotations)
     frame = Codec(asm).encode_setpoint(4, R, 10.0, 9)
-    assert frame.arbitration_id == 0x020A1004
-    m = db.get_message_by_frame_id(0x020A1004)
+    assert frame.arbitration_id == 0x0250A204
+    m = db.get_message_by_frame_id(0x0250A204)
     assert m.name == "ATT_SETPOINT_N4" and m.senders == ["CENTRAL"]
     v = m.decode(bytes(frame.data), decode_choices=False)
     assert v["roll"] == pytest.approx(0.0, abs=0.5e-4) and v["pitch"] == pytest.approx(0.0, abs=0.5e-4)
@@ -48,7 +48,7 @@ def test_can_dbc_for_quad4_decodes_node_4s_setpoint_with_cantools(tmp_path, caps
     assert v["counter"] == 9
     # and node 5 has no frame in it
     with pytest.raises(KeyError):
-        db.get_message_by_frame_id(0x020A1005)
+        db.get_message_by_frame_id(0x0250A205)
 
 
 def test_can_dbc_refuses_an_out_that_is_not_a_dbc(tmp_path, capsys):

@@ -20,7 +20,7 @@ from ava_drake.scenarios import load_scenario
 from diagrams import ExitStatus
 from hardware_interface.bus import SimClock
 from hardware_interface.codec import Codec
-from hardware_interface.ids import Health, Mode, MsgType, frame_id
+from hardware_interface.ids import Health, Mode, MsgType, central_unique_id, frame_id
 from hardware_interface.messages import Heartbeat, Setpoint
 
 ASM = load_assembly("prototype")
@@ -502,16 +502,7 @@ def test_link_health_marks_only_the_silent_node_lost_and_recovers_when_its_telem
     "n_lost",
     [
         pytest.param(256, id="256-frames"),
-        pytest.param(
-            264,
-            id="264-frames",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="known bug (reported in issue 11's note): after an outage of N frames the next counter is "
-                "(N + 1) mod 16 ahead; for 9..15 (and 0) CounterTracker calls fresh frames stale (repeated) until "
-                "the counter wraps, so recovery comes up to 8 periods late (measured: 8 for N = 264)",
-            ),
-        ),
+        pytest.param(264, id="264-frames"),
     ],
 )
 def test_link_health_recovers_on_the_first_frame_after_an_outage_of_any_length(n_lost):
@@ -527,23 +518,27 @@ def test_link_health_recovers_on_the_first_frame_after_an_outage_of_any_length(n
 
 
 def test_the_central_heartbeat_goes_out_at_1_hz_with_the_protocol_fields():
-    """In 2.5 s: HEARTBEATs at 0, 1 and 2 s from node 0, ID priority 16 | type 0x0A01 | node 0 = 0x100A0100
-    (extended), payload (DBC: uptime u32 at bit 0, health u8 at 32, mode u8 at 40, vendor u16 at 48, little
-    endian) = uptime k s, health OK (0), mode OFFBOARD (2), vendor 0: bytes k 0 0 0 0 2 0 0."""
+    """In 2.5 s: HEARTBEATs at 0, 1 and 2 s from node 0, ID priority 16 | type 20640 | node 0 = 0x1050A000
+    (extended), payload (DBC: unique_id u32 at bit 0, uptime u24 at 32, health u2 at 56, mode u3 at 58, protocol
+    version u3 at 61, little endian) = this computer's unique ID, uptime k s, and health OK (0) | mode OFFBOARD
+    (2) << 2 | version 2 << 5 = 0x48: bytes uid[0..3] k 0 0 0x48."""
     bus = _CaptureBus()
     _run_bridge(bus, 2.5)
-    hb = [(t, m) for t, m in bus.frames if m.arbitration_id == 0x100A0100]
+    hb = [(t, m) for t, m in bus.frames if m.arbitration_id == 0x1050A000]
     assert [t for t, _ in hb] == [0.0, 1.0, 2.0]
+    uid = central_unique_id()
     for k, (_, m) in enumerate(hb):
         assert m.is_extended_id and m.dlc == 8
-        assert bytes(m.data) == bytes([k, 0, 0, 0, 0, 2, 0, 0])
+        assert bytes(m.data) == uid.to_bytes(4, "little") + bytes([k, 0, 0, 0x48])
         d = DECODE.decode(m)
-        assert isinstance(d, Heartbeat) and (d.node_id, d.uptime_s, d.health, d.mode) == (
+        assert isinstance(d, Heartbeat) and (d.node_id, d.uptime_s, d.health, d.mode, d.unique_id) == (
             0,
             k,
             Health.OK,
             Mode.OFFBOARD,
+            uid,
         )
+        assert d.protocol_version == 2
     assert len(bus.frames) == 3 * 640 + 3  # and nothing else but the setpoints of periods 0..639
 
 
@@ -621,8 +616,8 @@ def test_a_stale_link_takes_its_node_out_of_the_allocation_where_the_rest_can_fl
     link lost 0.1 s later and the failure monitor takes it out of N. It still flies what PX4 flies on setpoint
     loss — level at its hover share, then 85 % of it after COM_OF_LOSS_T = 1 s — so the allocator commands it
     exactly that (in case it still hears) and takes that wrench off the other three's task. Measured: errors
-    after the loss 0.048 m and 2.0 deg (with the motors; 0.049 m and 2.0 deg before), as without the fault. On the prototype (n = 3) a stale link does not
-    reallocate (no margin without it): see the tests above."""
+    after the loss 0.048 m and 2.0 deg (with the motors; 0.049 m and 2.0 deg before), as without the fault. On the
+    prototype (n = 3) a stale link does not reallocate (no margin without it): see the tests above."""
     from conftest import ASSEMBLIES
 
     tetra = load_assembly(str(ASSEMBLIES / "tetra4.yaml"))

@@ -183,19 +183,21 @@ def test_heartbeat_round_trips_both_ways():
         @settings(max_examples=200, deadline=None)
         @given(
             node=st.sampled_from([CENTRAL_NODE_ID, *NODES]),
-            uptime=st.integers(0, 2**32 - 1),
+            uptime=st.integers(0, 2**24 - 1),
             health=st.integers(0, 3),
             mode=st.integers(0, 4),
-            vendor=st.integers(0, 65535),
+            uid=st.integers(0, 2**32 - 1),
+            version=st.integers(0, 7),
         )
-        def check(node, uptime, health, mode, vendor):
-            msg = ANY.encode_heartbeat(node, uptime, health, mode, vendor)
+        def check(node, uptime, health, mode, uid, version):
+            msg = ANY.encode_heartbeat(node, uptime, health, mode, uid, version)
             assert split_frame_id(msg.arbitration_id) == (16, MsgType.HEARTBEAT, node)
             assert_strict_cantools_accepts(msg)
             receiver = NODE if node == CENTRAL_NODE_ID else CENTRAL
             d = receiver.decode(over_the_bus(pair, msg))
             assert isinstance(d, Heartbeat)
-            assert (d.node_id, d.uptime_s, d.health, d.mode, d.vendor_status) == (node, uptime, health, mode, vendor)
+            assert (d.node_id, d.uptime_s, d.health, d.mode) == (node, uptime, health, mode)
+            assert (d.unique_id, d.protocol_version) == (uid, version)
             assert isinstance(d.health, Health) and isinstance(d.mode, Mode)
 
         check()
@@ -285,13 +287,14 @@ def test_cantools_with_the_template_dbc_reads_what_the_codec_reads():
         v, d = wire(msg), ANY.decode(msg)
         assert np.allclose(flu_to_frd(np.array([v["p"], v["q"], v["r"]])), d.w_B, atol=1e-15)
         assert (v["health"], v["counter"]) == (d.health, d.counter)
-        msg = ANY.encode_heartbeat(node, int(rng.integers(2**32)), 2, 4, int(rng.integers(65536)))
+        msg = ANY.encode_heartbeat(node, int(rng.integers(2**24)), 2, 4, int(rng.integers(2**32)))
         v, d = wire(msg), ANY.decode(msg)
-        assert (v["uptime_s"], v["health"], v["mode"], v["vendor_status"]) == (
+        assert (v["unique_id"], v["uptime_s"], v["health"], v["mode"], v["protocol_version"]) == (
+            d.unique_id,
             d.uptime_s,
             d.health,
             d.mode,
-            d.vendor_status,
+            d.protocol_version,
         )
 
 
@@ -299,10 +302,10 @@ def test_cantools_with_the_template_dbc_reads_what_the_codec_reads():
 
 
 def test_frame_ids_and_their_split():
-    assert [int(t) for t in MsgType] == [0x0A01, 0x0A02, 0x0A10, 0x0A20, 0x0A21]
-    assert frame_id(MsgType.ATT_SETPOINT, 2) == 0x020A1002
-    assert frame_id(MsgType.ARM_MODE, 127) == 0x010A027F
-    assert frame_id(MsgType.HEARTBEAT, 0) == 0x100A0100
+    assert [int(t) for t in MsgType] == [20640, 20641, 20642, 20643, 20644]  # 20640 = 0x50A0
+    assert frame_id(MsgType.ATT_SETPOINT, 2) == 0x0250A202
+    assert frame_id(MsgType.ARM_MODE, 127) == 0x0150A17F
+    assert frame_id(MsgType.HEARTBEAT, 0) == 0x1050A000
     for t in MsgType:
         for node in (0, 1, 3, 127):
             fid = frame_id(t, node)
@@ -376,10 +379,12 @@ def test_encode_rejects_bad_values_before_cantools(no_cantools_encode):
         (lambda: c.encode_rate_telem(1, [0, 0, 0], 4, 0), "RATE_TELEM: health = 4 is outside [0, 3]"),
         (lambda: c.encode_rate_telem(1, [0, 0, 0], 0, 256), "RATE_TELEM: counter = 256 is outside [0, 255]"),
         (lambda: c.encode_arm(1, 3, 0), "ARM_MODE: mode = 3 is outside [0, 2]"),
-        (lambda: c.encode_heartbeat(1, -1, 0, 0), "HEARTBEAT: uptime_s = -1 is outside [0, 4294967295]"),
-        (lambda: c.encode_heartbeat(1, 2**32, 0, 0), "HEARTBEAT: uptime_s = 4294967296 is outside [0, 4294967295]"),
+        (lambda: c.encode_heartbeat(1, -1, 0, 0), "HEARTBEAT: uptime_s = -1 is outside [0, 16777215]"),
+        (lambda: c.encode_heartbeat(1, 2**24, 0, 0), "HEARTBEAT: uptime_s = 16777216 is outside [0, 16777215]"),
         (lambda: c.encode_heartbeat(1, 5, 0, 5), "HEARTBEAT: mode = 5 is outside [0, 4]"),
-        (lambda: c.encode_heartbeat(1, 5, 0, 0, 65536), "HEARTBEAT: vendor_status = 65536 is outside [0, 65535]"),
+        (lambda: c.encode_heartbeat(1, 5, 0, 0, 2**32), "HEARTBEAT: unique_id = 4294967296 is outside [0, 4294967295]"),
+        (lambda: c.encode_heartbeat(1, 5, 0, 0, -1), "HEARTBEAT: unique_id = -1 is outside [0, 4294967295]"),
+        (lambda: c.encode_heartbeat(1, 5, 0, 0, 7, 8), "HEARTBEAT: protocol_version = 8 is outside [0, 7]"),
     ]
     for call, message in cases:
         with pytest.raises(OutOfRangeError, match=f"^{re.escape(message)}"):
@@ -434,7 +439,7 @@ def test_decode_rejects_each_kind_of_bad_frame():
             ANY.decode(msg)
     bad_health = bytearray(ANY.encode_rate_telem(1, [0, 0, 0], 0, 0).data)
     bad_health[6] = 4
-    with pytest.raises(OutOfRangeError, match=r"RATE_TELEM frame 0x030A2101: health = 4 decoded, outside \[0, 3\]"):
+    with pytest.raises(OutOfRangeError, match=r"RATE_TELEM frame 0x0350A401: health = 4 decoded, outside \[0, 3\]"):
         ANY.decode(can.Message(arbitration_id=frame_id(MsgType.RATE_TELEM, 1), data=bytes(bad_health)))
     bad_roll = bytearray(d)
     bad_roll[0:2] = (-32768).to_bytes(2, "little", signed=True)
@@ -450,7 +455,7 @@ def test_direction_is_checked_by_role():
     sp = ANY.encode_setpoint(1, np.eye(3), 1.0, 0)
     telem = ANY.encode_att_telem(1, np.eye(3), 1.0, 0)
     hb_node, hb_central = ANY.encode_heartbeat(1, 5, 0, 2), ANY.encode_heartbeat(0, 5, 0, 2)
-    with pytest.raises(WrongDirectionError, match="ATT_SETPOINT frame 0x020A1001 from the central arrived at a 'cent"):
+    with pytest.raises(WrongDirectionError, match="ATT_SETPOINT frame 0x0250A201 from the central arrived at a 'cent"):
         CENTRAL.decode(sp)
     with pytest.raises(WrongDirectionError, match="from node 1 arrived at a 'node' codec"):
         NODE.decode(telem)
@@ -519,7 +524,7 @@ def test_1e5_random_frames_only_raise_protocol_errors_and_every_rejection_is_cou
             m = [
                 CENTRAL.encode_att_telem(node, R, float(rng.uniform(0, TMAX[node])), int(rng.integers(16))),
                 CENTRAL.encode_rate_telem(node, rng.uniform(-30, 30, 3), int(rng.integers(4)), int(rng.integers(256))),
-                CENTRAL.encode_heartbeat(node, int(rng.integers(2**32)), int(rng.integers(4)), int(rng.integers(5))),
+                CENTRAL.encode_heartbeat(node, int(rng.integers(2**24)), int(rng.integers(4)), int(rng.integers(5))),
             ][int(rng.integers(3))]
             b = bytearray(m.data)
             for _ in range(int(rng.integers(0, 3))):
@@ -562,22 +567,25 @@ def test_1e5_random_frames_only_raise_protocol_errors_and_every_rejection_is_cou
 # --------------------------------------------------------------------- counters and reject counts
 
 
-def test_counter_tracker_wraps_and_counts_repeats_and_stale():
+def test_counter_tracker_takes_any_other_counter_and_refuses_only_a_repeat():
+    """One sender's frames arrive in order on CAN, so any counter other than the last accepted one is new, however
+    far ahead (frames were lost in between); the same counter again is a repeat. Nothing is ever stale."""
     c = CounterTracker(16)
     assert c.accept("a", 14)  # first frame always accepted
     assert c.accept("a", 15)
     assert c.accept("a", 0)  # 15 -> 0: wrap
     assert not c.accept("a", 0) and c.repeated == 1
-    assert not c.accept("a", 15) and c.stale == 1  # older
-    assert c.accept("a", 8)  # 8 ahead: the most a frame may be ahead (m/2)
-    assert not c.accept("a", 1) and c.stale == 2  # 9 ahead = 7 behind: stale
-    assert c.accept("b", 3) and c.last("a") == 8 and c.last("b") == 3  # keys are independent
+    assert c.accept("a", 15)  # 15 ahead (14 frames lost): new
+    assert c.accept("a", 8)  # 9 ahead: new (the old rule called 9..15 ahead stale)
+    assert c.accept("a", 1)
+    assert c.accept("b", 3) and c.last("a") == 1 and c.last("b") == 3  # keys are independent
     c.reset("a")
-    assert c.accept("a", 2) and c.accepted == 6
+    assert c.accept("a", 1) and c.accepted == 8  # after a reset even the last counter is new
     c.reset()
-    assert c.last("b") is None
+    assert c.last("b") is None and c.stale == 0
     big = CounterTracker(256)
-    assert big.accept(1, 255) and big.accept(1, 0) and big.accept(1, 128) and not big.accept(1, 1)  # 129 ahead
+    assert big.accept(1, 255) and big.accept(1, 0) and big.accept(1, 128) and big.accept(1, 1)  # 129 ahead: new
+    assert not big.accept(1, 1) and big.repeated == 1 and big.stale == 0
     with pytest.raises(OutOfRangeError):
         c.accept("a", 16)
     with pytest.raises(ValueError):
@@ -629,7 +637,7 @@ def test_dbc_for_assembly_decodes_a_real_frame_of_node_2():
 def test_codec_refuses_a_dbc_that_is_not_the_template(tmp_path):
     p = tmp_path / "asm.dbc"
     p.write_text(dbc_for_assembly(ASM))  # per-node copies: no node-0 templates (but HEARTBEAT_CENTRAL)
-    with pytest.raises(ProtocolError, match=r"frame 0x100A0100 must be the 8-byte extended message HEARTBEAT"):
+    with pytest.raises(ProtocolError, match=r"frame 0x1050A000 must be the 8-byte extended message HEARTBEAT"):
         Codec(ASM, dbc_path=p)
     with pytest.raises(ProtocolError, match="cannot load the Swarmlink DBC"):
         Codec(ASM, dbc_path=tmp_path / "missing.dbc")
@@ -664,7 +672,7 @@ def test_dbc_for_assembly_names_every_sender_receiver_and_comment():
     quadrotor's heartbeat: that quadrotor) and received by the other end; the central's heartbeat received by
     every quadrotor; each comment the template's, prefixed with whose frame it is; the template's version."""
     db = cantools.database.load_string(dbc_for_assembly(ASM), database_format="dbc")
-    assert db.version == TEMPLATE.version == "swarmlink 1.0"
+    assert db.version == TEMPLATE.version == "swarmlink 2"
     assert [(n.name, n.comment) for n in db.nodes] == [
         ("CENTRAL", "the central computer (node 0)"),
         ("N1", "quadrotor 'sub1', node 1, thrust_max 40 N"),
@@ -683,7 +691,7 @@ def test_dbc_for_assembly_names_every_sender_receiver_and_comment():
             assert m.comment == f"Node {n} ({s.name}). {template.comment}"
             assert [sig.name for sig in m.signals] == [sig.name for sig in template.signals]
     hb = db.get_message_by_name("HEARTBEAT_CENTRAL")
-    assert hb.frame_id == 0x100A0100 and hb.senders == ["CENTRAL"]
+    assert hb.frame_id == 0x1050A000 and hb.senders == ["CENTRAL"]
     assert {tuple(sig.receivers) for sig in hb.signals} == {("N1", "N2", "N3")}
     assert hb.comment == f"The central computer. {TEMPLATE.get_message_by_name('HEARTBEAT').comment}"
     # the template itself is left as it was (the copies are deep)
@@ -693,8 +701,8 @@ def test_dbc_for_assembly_names_every_sender_receiver_and_comment():
 
 
 def test_counter_tracker_edges():
-    """The smallest modulus, 2: half = 1, so only the other value is new. Non-integers are refused; resetting one
-    key (or one never seen) leaves the others; every repeat is counted."""
+    """The smallest modulus, 2: only the other value is new. Non-integers are refused; resetting one key (or one
+    never seen) leaves the others; every repeat is counted."""
     two = CounterTracker(2)
     assert two.accept("k", 0) and two.accept("k", 1) and two.accept("k", 0) and not two.accept("k", 0)
     for bad in (1, 0, 2.5, 16.0, True, "16"):
@@ -737,18 +745,18 @@ def test_codec_names_what_is_wrong_with_a_dbc(tmp_path):
     renamed: the codec says which frame and what it found."""
     text = DBC_PATH.read_text()
     arm, sp = str(frame_id(MsgType.ARM_MODE, 0) | 0x80000000), str(frame_id(MsgType.ATT_SETPOINT, 0) | 0x80000000)
-    assert (arm, sp) == ("2164916736", "2181697536")  # the DBC writes extended IDs with bit 31 set
+    assert (arm, sp) == ("2169544960", "2186322432")  # the DBC writes extended IDs with bit 31 set
     moved = tmp_path / "moved.dbc"
     moved.write_text(text.replace(arm, str(int(arm) + 5)))
     with pytest.raises(
-        ProtocolError, match=rf"^{re.escape(str(moved))}: no message with frame ID 0x010A0200 \(ARM_MODE\)$"
+        ProtocolError, match=rf"^{re.escape(str(moved))}: no message with frame ID 0x0150A100 \(ARM_MODE\)$"
     ):
         Codec(ASM, dbc_path=moved)
     renamed = tmp_path / "renamed.dbc"
     renamed.write_text(text.replace(f"BO_ {sp} ATT_SETPOINT:", f"BO_ {sp} ATT_SP:"))
     with pytest.raises(
         ProtocolError,
-        match=rf"^{re.escape(str(renamed))}: frame 0x020A1000 must be the 8-byte extended message ATT_SETPOINT, "
+        match=rf"^{re.escape(str(renamed))}: frame 0x0250A200 must be the 8-byte extended message ATT_SETPOINT, "
         r"found ATT_SP \(8 bytes, extended=True\)$",
     ):
         Codec(ASM, dbc_path=renamed)
@@ -781,8 +789,10 @@ def test_a_fresh_codec_takes_its_ranges_from_the_dbc_to_the_quantum():
     arm = Codec(ASM).encode_arm(2, Mode.OFFBOARD, 200)
     assert bytes(arm.data) == bytes([2, 200, 0, 0, 0, 0, 0, 0])
     assert (NODE.decode(arm).mode, NODE.decode(arm).counter) == (Mode.OFFBOARD, 200)
-    hb = Codec(ASM).encode_heartbeat(3, 7, Health.WARNING, Mode.HOLD)  # vendor_status defaults to 0
-    assert bytes(hb.data) == bytes([7, 0, 0, 0, 1, 3, 0, 0])
+    # the emulated node 3's unique ID 0x53494C03 ("SIL" 3) by default, uptime 7 (24 bits), then health 1 |
+    # mode 3 << 2 | protocol version 2 << 5 = 0x4D
+    hb = Codec(ASM).encode_heartbeat(3, 7, Health.WARNING, Mode.HOLD)
+    assert bytes(hb.data) == bytes([0x03, 0x4C, 0x49, 0x53, 7, 0, 0, 0x4D])
     bad = bytearray(Codec(ASM).encode_rate_telem(1, [0, 0, 0], 0, 0).data)
     bad[6] = 4
     with pytest.raises(OutOfRangeError, match="health = 4 decoded"):
@@ -805,7 +815,7 @@ def test_frame_id_and_split_refuse_non_integers_and_take_zero():
             split_frame_id(bad)  # type: ignore[arg-type]
     with pytest.raises(UnknownFrameError, match=r"^message type 4660 is not a Swarmlink MsgType$"):
         frame_id(0x1234, 1)  # type: ignore[arg-type]
-    assert split_frame_id(0) == (0, 0, 0) and frame_id(MsgType.HEARTBEAT, 0) == (16 << 24) | (0x0A01 << 8)
+    assert split_frame_id(0) == (0, 0, 0) and frame_id(MsgType.HEARTBEAT, 0) == (16 << 24) | (20640 << 8)
 
 
 def test_rotation_checks_each_orthonormality_condition():
@@ -857,8 +867,8 @@ def test_value_errors_are_exact():
 
 
 def test_decode_errors_describe_the_frame():
-    """Bits of the ID spelt out by hand: 0x1FFFFFFF is priority 31, type 0xFFFF, bit 7 1; 0x12345678 is priority
-    0x12 = 18, type 0x3456, bit 7 0; 0x12345680 has bit 7 1 and bit 8 0."""
+    """Bits of the ID spelt out by hand: 0x1FFFFFFF is priority 31, type 0xFFFF = 65535, bit 7 1; 0x12345678 is
+    priority 0x12 = 18, type 0x3456 = 13398, bit 7 0; 0x12345680 has bit 7 1 and bit 8 0."""
     cases = [
         (can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes(8)),
          "frame 0x123 is a standard 11-bit frame; Swarmlink uses extended data frames"),
@@ -868,13 +878,13 @@ def test_decode_errors_describe_the_frame():
          "frame 0x123 is an error frame; Swarmlink uses extended data frames"),
         (can.Message(arbitration_id=1 << 29, data=bytes(8)), "arbitration ID 0x20000000 is not a 29-bit ID"),
         (can.Message(arbitration_id=0, data=bytes(8)),
-         "frame 0x00000000 (priority 0, type 0x0000, bit 7 0) is no Swarmlink message"),
+         "frame 0x00000000 (priority 0, type 0, bit 7 0) is no Swarmlink message"),
         (can.Message(arbitration_id=0x1FFFFFFF, data=bytes(8)),
-         "frame 0x1FFFFFFF (priority 31, type 0xFFFF, bit 7 1) is no Swarmlink message"),
+         "frame 0x1FFFFFFF (priority 31, type 65535, bit 7 1) is no Swarmlink message"),
         (can.Message(arbitration_id=0x12345678, data=bytes(8)),
-         "frame 0x12345678 (priority 18, type 0x3456, bit 7 0) is no Swarmlink message"),
+         "frame 0x12345678 (priority 18, type 13398, bit 7 0) is no Swarmlink message"),
         (can.Message(arbitration_id=0x12345680, data=bytes(8)),
-         "frame 0x12345680 (priority 18, type 0x3456, bit 7 1) is no Swarmlink message"),
+         "frame 0x12345680 (priority 18, type 13398, bit 7 1) is no Swarmlink message"),
     ]  # fmt: skip
     for msg, text in cases:
         with pytest.raises(UnknownFrameError, match=f"^{re.escape(text)}$"):
