@@ -1,4 +1,4 @@
-"""Opening the bus (python-can's own configuration), a simulation clock, and a fault-injecting bus.
+"""Opening the bus (python-can's own configuration), a simulation clock, a fault-injecting bus, a traffic log.
 
 :func:`open_bus` follows python-can's conventions: ``interface``, ``channel`` and
 ``bitrate`` come from the arguments, else from python-can's configuration (the
@@ -9,6 +9,10 @@
 frames, and cuts the link in time windows (all seeded, and timed by the *simulation*
 clock so a test can assert when a fault happened). It is itself a ``BusABC``, so the CAN
 bridge and a ``can.Notifier`` use it as they would the real bus.
+
+:class:`CanLog` writes every frame on a channel, both ways, with python-can's own ``Logger``
+(``.asc``, ``.blf`` or candump's ``.log``, chosen by the suffix), from a bus handle of its own: what
+a bus tap (candump) sees. ``ava can sil --can-log`` uses it; so can the hardware loop.
 """
 
 from __future__ import annotations
@@ -16,7 +20,9 @@ from __future__ import annotations
 import heapq
 import itertools
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can
@@ -100,7 +106,9 @@ class FaultyBus(can.BusABC):
         self._reorder_slot: can.Message | None = None
         self._pending: list[can.Message] = []  # received frames still to hand out (duplicates, releases)
         self.counts = {"dropped": 0, "duplicated": 0, "reordered": 0, "delayed": 0, "outage": 0}
+        self._wrapping = False  # (BusABC.__init__ clears the filters: not the wrapped bus's)
         super().__init__(channel=getattr(bus, "channel_info", "faulty"))
+        self._wrapping = True
         self.channel_info = f"faulty({getattr(bus, 'channel_info', '?')})"
 
     # ------------------------------------------------------------------ the fault decisions
@@ -150,20 +158,125 @@ class FaultyBus(can.BusABC):
         for m in self._release() + frames if self.spec.directions in ("send", "both") else frames:
             self._bus.send(m, timeout)
 
+    def _apply_filters(self, filters) -> None:
+        """``set_filters`` goes to the wrapped bus (in the kernel on SocketCAN, which lets error frames through
+        by their own mask); what that bus returns is filtered already."""
+        if self._wrapping:
+            self._bus.set_filters(filters)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if self.spec.directions in ("recv", "both"):
             with self._lock:
                 if self._pending:
-                    return self._pending.pop(0), False
+                    return self._pending.pop(0), True
             msg = self._bus.recv(timeout)
             frames = self._release() + (self._faulted(msg) if msg is not None else [])
             if not frames:
-                return None, False
+                return None, True
             with self._lock:
                 self._pending.extend(frames[1:])
-            return frames[0], False
-        return self._bus.recv(timeout), False
+            return frames[0], True
+        return self._bus.recv(timeout), True
 
     def shutdown(self) -> None:
         super().shutdown()
         self._bus.shutdown()
+
+
+# --------------------------------------------------------------------------- the traffic log
+
+CAN_LOG_SUFFIXES = (".asc", ".blf", ".log")  # Vector ASC, Vector BLF, candump -l (python-can's Logger by suffix)
+
+
+def check_can_log_path(path: str | Path) -> Path:
+    """``path`` as a Path if python-can's Logger writes a format CAN tools read from its suffix, else
+    :class:`~ava_drake.errors.AvaInputError` naming the suffix."""
+    p = Path(path)
+    if p.suffix.lower() not in CAN_LOG_SUFFIXES:
+        raise AvaInputError(
+            f"CAN log '{p}': the suffix '{p.suffix}' is none of {', '.join(CAN_LOG_SUFFIXES)} "
+            "(Vector ASC, Vector BLF, candump's log format: python-can's Logger picks the format by suffix)"
+        )
+    return p
+
+
+class _LogListener(can.Listener):
+    def __init__(self, log: CanLog):
+        self.log = log
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.log._write(msg)
+
+    def on_error(self, exc: Exception) -> None:  # the Notifier calls this instead of dying
+        self.log.errors.append(exc)
+
+
+class CanLog:
+    """Every frame on ``interface``/``channel``, both ways, into ``path`` with python-can's ``Logger``.
+
+    It opens its own bus handle on the channel and logs what arrives there: on SocketCAN the kernel loops
+    this computer's own frames back to every other socket on the interface, flagged as sent (``is_rx``
+    False: ``Tx`` in ASC, ``T`` in candump's format), and python-can's ``virtual`` bus hands every frame
+    to every other handle on the channel. There ``direction`` (a function: True for a frame this computer
+    sent, e.g. :func:`~.ids.sent_by_central`) marks the direction, since the virtual bus calls every frame
+    received. Frames a fault injector drops before the wire are not on it, so not in the log.
+
+    Use as a context manager or call :meth:`close` (idempotent): it stops the Notifier, writes what is
+    still queued, and closes the file. :attr:`frames` counts the frames written, :attr:`sent` those marked
+    sent, :attr:`errors` any the writer raised (none, normally).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        interface: str = "virtual",
+        channel: str | None = None,
+        *,
+        direction: Callable[[can.Message], bool] | None = None,
+        **bus_kwargs: Any,
+    ):
+        self.path = check_can_log_path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.direction = direction
+        self.frames = 0
+        self.sent = 0
+        self.errors: list[Exception] = []
+        self._lock = threading.Lock()
+        kwargs = {"receive_own_messages": False, **bus_kwargs}
+        try:
+            self.bus = can.Bus(interface=interface, channel=channel, **kwargs)
+        except (can.CanError, OSError, ImportError, ValueError) as e:
+            raise AvaInputError(f"CAN log: cannot open {interface}:{channel} to listen on: {e}") from None
+        self.writer = can.Logger(str(self.path))
+        self._listener = _LogListener(self)
+        self.notifier: can.Notifier | None = can.Notifier(self.bus, [self._listener], timeout=0.01)
+
+    def _write(self, msg: can.Message) -> None:
+        with self._lock:
+            if self.direction is not None:
+                msg.is_rx = not self.direction(msg)
+            self.writer.on_message_received(msg)
+            self.frames += 1
+            self.sent += not msg.is_rx
+
+    def close(self) -> None:
+        if self.notifier is None:
+            return
+        self.notifier.stop()
+        self.notifier = None
+        for _ in range(1_000_000):  # what arrived but the Notifier had not read yet
+            try:
+                msg = self.bus.recv(timeout=0.0)
+            except can.CanError:
+                break
+            if msg is None:
+                break
+            self._write(msg)
+        self.writer.stop()
+        self.bus.shutdown()
+
+    def __enter__(self) -> CanLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
 
 import cantools
 import numpy as np
@@ -57,16 +61,31 @@ def test_can_dbc_refuses_an_out_that_is_not_a_dbc(tmp_path, capsys):
 
 
 @pytest.fixture(scope="module")
-def sil_log(tmp_path_factory) -> tuple[int, str, dict]:
-    """``ava can sil --duration 1 --log OUT.npz`` on the prototype's hover (about 4 s of wall time)."""
+def sil_log(tmp_path_factory) -> tuple[int, str, dict, Path, list[tuple[int, bytes]]]:
+    """``ava can sil --duration 1 --log OUT.npz --can-log OUT.log`` on the prototype's hover (about 4 s of wall
+    time), with a spy on ``CanBridge._send`` (it records, changes nothing): every frame the bridge counted as
+    sent, as (ID, data), in order."""
     import contextlib
     import io
 
-    out = tmp_path_factory.mktemp("sil") / "run.npz"
+    from hardware_interface.bridge import CanBridge
+
+    folder = tmp_path_factory.mktemp("sil")
+    out, can_log = folder / "run.npz", folder / "run.log"
+    sent: list[tuple[int, bytes]] = []
+    original = CanBridge._send
+
+    def spy(self, msg) -> None:
+        before = self.sent
+        original(self, msg)
+        if self.sent > before:
+            sent.append((msg.arbitration_id, bytes(msg.data)))
+
     buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        code = main(["can", "sil", "--duration", "1", "--log", str(out)])
-    return code, buf.getvalue(), load_log(out)
+    with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(buf):
+        mp.setattr(CanBridge, "_send", spy)
+        code = main(["can", "sil", "--duration", "1", "--log", str(out), "--can-log", str(can_log)])
+    return code, buf.getvalue(), load_log(out), can_log, sent
 
 
 @pytest.mark.slow
@@ -80,7 +99,7 @@ def test_can_sil_writes_a_log_whose_numbers_add_up(sil_log):
     and 1 s: 3 x (2 x 257 + 2) = 1548, every one: the bridge drains the bus when it closes (before, the Notifier
     could stop with the frames of the last one or two instants unread, measured 1540 under load).
     """
-    code, stdout, log = sil_log
+    code, stdout, log, _, _ = sil_log
     assert code == 0
     assert "prototype / hover / tlc over CAN: completed 1.00 s" in stdout
     meta = log.meta
@@ -104,7 +123,7 @@ def test_can_sil_log_tracks_like_the_pure_simulation(sil_log):
     initial offset (0.2, -0.1, -0.1) m, |e| = sqrt(0.06) = 0.24495 m, and the summary's max and RMS are those of
     the logged arrays. Over the bus the loop tracks as the pure simulation does: measured pos RMS 0.18799 m vs
     0.18791 m (0.04 %), attitude RMS 6.532 vs 6.518 deg (0.2 %); a lost or late setpoint would show here."""
-    _, _, log = sil_log
+    _, _, log, _, _ = sil_log
     t = log["t"]
     assert len(t) == 512 and t[0] == 0.0 and np.allclose(np.diff(t), 1.0 / 512)
     assert log["R_sub"].shape[1] == 3 and log["thrust"].shape == (512, 3)
@@ -117,3 +136,34 @@ def test_can_sil_log_tracks_like_the_pure_simulation(sil_log):
     assert s["pos_rms_m"] == pytest.approx(pure["pos_rms_m"], rel=0.02)
     assert s["att_rms_deg"] == pytest.approx(pure["att_rms_deg"], rel=0.02)
     assert s["pos_final_m"] < 0.5 * e_p[0]  # it converges: measured 0.067 m after 1 s
+
+
+@pytest.mark.slow
+def test_can_sil_can_log_is_read_by_cantools_decode_and_holds_every_frame_the_bridge_sent(sil_log, tmp_path):
+    """The same run's ``--can-log run.log`` (candump's format), through ``python -m cantools decode`` with the DBC
+    ``ava can dbc`` writes: all 2318 lines decoded, none unknown. The 770 frames the bridge counted as sent are
+    the log's 770 marked sent (``T``), the same IDs and bytes in the same order: 768 ATT_SETPOINTs (256 per node)
+    and the central's 2 heartbeats. The other 1548 are the nodes' (marked ``R``): per node 257 ATT_TELEM, 257
+    RATE_TELEM and 2 heartbeats, the 1548 the bridge reports received."""
+    code, stdout, log, can_log, sent = sil_log
+    assert code == 0
+    assert f"CAN log: {can_log} (2318 frames: 770 sent by the central, 1548 received)" in stdout
+    assert log.meta["can"]["can_log"] == {"path": str(can_log), "frames": 2318, "sent": 770, "received": 1548}
+    dbc = tmp_path / "prototype.dbc"
+    assert main(["can", "dbc", "--out", str(dbc)]) == 0
+    with can_log.open() as f:
+        r = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(dbc)], stdin=f,
+                           capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert len(lines) == 2318 and all(" :: " in ln and "Unknown frame id" not in ln for ln in lines)
+    names = Counter(ln.split(" :: ")[1].split("(")[0] for ln in lines)
+    want = {"HEARTBEAT_CENTRAL": 2}
+    for n in (1, 2, 3):
+        want |= {f"ATT_SETPOINT_N{n}": 256, f"ATT_TELEM_N{n}": 257, f"RATE_TELEM_N{n}": 257, f"HEARTBEAT_N{n}": 2}
+    assert dict(names) == want
+    # every frame the bridge reports as sent is in the log, in order; the log's sent frames are exactly those
+    frames = [ln.split(" :: ")[0].split() for ln in lines]  # (timestamp) channel ID#DATA T|R
+    logged_sent = [(int(f[2].split("#")[0], 16), bytes.fromhex(f[2].split("#")[1])) for f in frames if f[3] == "T"]
+    assert len(sent) == 770 and logged_sent == sent
+    assert sum(f[3] == "R" for f in frames) == 1548 == log.meta["can"]["bridge"]["received"]

@@ -11,6 +11,7 @@ from ava_drake.errors import AvaInputError
 from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
 from diagrams import save_log
+from hardware_interface.bus import check_can_log_path
 from hardware_interface.can_timing import (
     DEFAULT_BITRATE,
     DEFAULT_FD_DATA_BITRATE,
@@ -139,8 +140,20 @@ def _add_sil(can_subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", action="append", metavar="SPEC", help="e.g. drop=0.1, outage=2:4:2, restart=1@3")
     p.add_argument("--realtime", type=float, default=1.0, help="target real-time rate (default 1.0)")
     p.add_argument("--log", type=Path, metavar="OUT.npz")
+    add_can_log_argument(p)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run_sil_command)
+
+
+def add_can_log_argument(parser: argparse.ArgumentParser) -> None:
+    """``--can-log OUT``: every CAN frame, both ways, to a log CAN tools read (``ava can sil``; ``ava fly`` too)."""
+    parser.add_argument(
+        "--can-log",
+        type=Path,
+        metavar="OUT",
+        help="write every CAN frame, both ways, with python-can's Logger: OUT.asc (Vector ASC), OUT.blf "
+        "(Vector BLF) or OUT.log (candump -l; cantools decode reads it)",
+    )
 
 
 def run_sil_command(args: argparse.Namespace) -> int:
@@ -150,8 +163,10 @@ def run_sil_command(args: argparse.Namespace) -> int:
     faults, restarts = parse_faults(args.fault)
     asm = load_assembly(args.assembly)
     sc = load_scenario(args.scenario)
+    if args.can_log is not None:
+        check_can_log_path(args.can_log)  # before the run, not after it
     r = run_sil(asm, sc, args.controller, duration=args.duration, faults=faults, restarts=restarts,
-                realtime_rate=args.realtime)  # fmt: skip
+                realtime_rate=args.realtime, can_log=args.can_log)  # fmt: skip
     s = r.summary
     c = r.can or {}
     print(f"{asm.name} / {sc.name} / {args.controller} over CAN: {r.message}")
@@ -166,8 +181,14 @@ def run_sil_command(args: argparse.Namespace) -> int:
     for nd in c["nodes"]:
         print(f"  node {nd['node_id']}: received {nd['received']}, rejected {sum(nd['rejected'].values())}, "
               f"modes {nd['modes']}")  # fmt: skip
+    if b["bus_errors"]["frames"]:
+        print(f"  bus error frames: {b['bus_errors']}")
     if c["faults"]:
         print(f"  injected: {c['faults']}")
+    if "can_log" in c:
+        lg = c["can_log"]
+        print(f"CAN log: {lg['path']} ({lg['frames']} frames: {lg['sent']} sent by the central, {lg['received']} "
+              "received)")  # fmt: skip
     if args.log:
         save_log(args.log, r, {"can": c})
         print(f"log: {args.log}")
