@@ -121,12 +121,25 @@ def test_busload_command_prints_the_numbers(capsys):
     assert f"bus load at n = 10    {100 * bus_load(10, 100.0, 3):.2f} %" in out
 
 
-def test_busload_default_rate_is_the_assembly_controller_rate(capsys):
-    rate = 1.0 / load_assembly("prototype").tlc.period
+def test_busload_defaults_to_the_rate_the_bridge_sends_at(capsys):
+    """256 Hz, the CanBridge's and the SIL plant's setpoint period 1/256 s (not the TLC's 128 Hz, which reported
+    half the load): 3 x 3 x 256 + 4 = 2308 frames/s of 160 bits, 36.93 %; 4 nodes at most under 50 %."""
+    import inspect
+
+    from diagrams.can_plant import add_can_plant
+    from hardware_interface.bridge import CanBridge
+    from hardware_interface.ids import CONTROL_RATE_HZ
+    from hardware_interface.node import NodeEmulator
+
+    assert CONTROL_RATE_HZ == 256.0 and 1.0 / load_assembly("prototype").tlc.period == 128.0
+    for f in (CanBridge, NodeEmulator, add_can_plant):
+        assert inspect.signature(f).parameters["period"].default == 1.0 / CONTROL_RATE_HZ, f
     _, out = run(["can", "busload"], capsys)
-    assert f"control rate {rate:g} Hz" in out
-    assert f"bus load at n = 3     {100 * bus_load(3, rate, 3):.2f} %" in out
-    assert f"largest n at <= 50 %  {max_nodes(rate, 3)} " in out
+    assert "control rate 256 Hz" in out
+    assert "frames per second     2308" in out and 2308 == 3 * 3 * 256 + 4
+    assert f"bus load at n = 3     {100 * bus_load(3, 256.0, 3):.2f} %" in out
+    assert "bus load at n = 3     36.93 %" in out
+    assert "largest n at <= 50 %  4 (node IDs allow 127)" in out and max_nodes(256.0, 3) == 4
 
 
 def test_busload_fd(capsys):

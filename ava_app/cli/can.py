@@ -21,7 +21,7 @@ from hardware_interface.can_timing import (
     frame_time,
 )
 from hardware_interface.dbc import dbc_for_assembly
-from hardware_interface.ids import NODE_ID_MAX
+from hardware_interface.ids import CONTROL_RATE_HZ, NODE_ID_MAX
 from hardware_interface.schedule import swarmlink_load, swarmlink_max_nodes, swarmlink_messages
 
 from ..sil import parse_faults, run_sil
@@ -44,7 +44,12 @@ def add(subparsers: argparse._SubParsersAction) -> None:
         "and the largest number of quadrotors at <= the limit (50 %%).",
     )
     b.add_argument("--assembly", default="prototype", help="built-in name or YAML file (default: prototype)")
-    b.add_argument("--rate", type=positive_float, metavar="HZ", help="control rate (default: the assembly's TLC rate)")
+    b.add_argument(
+        "--rate",
+        type=positive_float,
+        metavar="HZ",
+        help=f"setpoint and telemetry rate per node (default {CONTROL_RATE_HZ:g}: what the CAN bridge sends at)",
+    )
     b.add_argument("--bitrate", type=positive_float, default=DEFAULT_BITRATE, metavar="BPS", help="default 1000000")
     b.add_argument("--fd", action="store_true", help="CAN FD with bit-rate switching")
     b.add_argument(
@@ -70,7 +75,7 @@ def run_busload(args: argparse.Namespace) -> int:
     if args.data_bitrate is not None and not args.fd:
         raise AvaInputError("--data-bitrate applies to CAN FD only: add --fd")
     asm = load_assembly(args.assembly)
-    rate = args.rate if args.rate is not None else 1.0 / asm.tlc.period
+    rate = args.rate if args.rate is not None else CONTROL_RATE_HZ  # the bridge's rate, not the TLC's
     data_bitrate = (args.data_bitrate or DEFAULT_FD_DATA_BITRATE) if args.fd else None
     if args.fd and data_bitrate < args.bitrate:
         raise AvaInputError(f"--data-bitrate {data_bitrate:.0f} is below the nominal --bitrate {args.bitrate:.0f}")
