@@ -903,3 +903,356 @@ def test_every_reflection_is_refused_and_a_bool_is_no_counter():
             ANY.encode_att_telem(1, M, 1.0, 0)
     with pytest.raises(OutOfRangeError, match=r"^ATT_SETPOINT: counter = True is not an integer$"):
         ANY.encode_setpoint(1, np.eye(3), 1.0, True)
+
+
+# --------------------------------------------------------------------- DroneCAN on the same bus
+
+
+def dronecan_reading(arbitration_id: int) -> tuple[int, int, bool]:
+    """(data type ID, source node, anonymous) as DroneCAN reads a 29-bit message frame (libuavcan's
+    ``Frame::parse``): source node = bits 6..0, service flag = bit 7, type = bits 23..8 — of which only the low 2
+    bits for an anonymous frame (source node 0), the rest being a discriminator."""
+    assert not arbitration_id & 0x80, "a service frame"
+    src = arbitration_id & 0x7F
+    type_id = (arbitration_id >> 8) & 0xFFFF
+    return (type_id & 3 if src == 0 else type_id), src, src == 0
+
+
+# Message type IDs in DroneCAN's vendor range that published definitions use (github.com/dronecan/DSDL: ardupilot,
+# com.xckj, com.volz, com.aeronavics, cuav, ion, mppt, remoteid and the SIYI ESCs; 20100 is SIYI_ESC_ID_Get).
+TAKEN_VENDOR_IDS = {
+    *range(20000, 20011), 20020, 20035, 20036, 20050, 20100, 20101, 20110, 20111, 20130, 20131, *range(20150, 20158),
+    20300, 20540, 20790, 20791, 20792, 20800, 20801, 20802, 20809,
+}  # fmt: skip
+
+
+def test_every_frame_is_a_dronecan_vendor_type_no_definition_uses_and_node_0_reads_as_no_message():
+    """Every Swarmlink frame ID, to every node 0..127, read as DroneCAN reads it: a message type in the vendor range
+    20000-20999 that no published definition uses (so PX4's uavcan driver and the DroneCAN GUI tool find no
+    definition and drop it), or — the central's HEARTBEAT from node 0 — an anonymous frame of type 20640 & 3 = 0,
+    which no message has (1 would be uavcan.protocol.dynamic_node_id.Allocation, which PX4's allocation server
+    acts on). Version 1's types 0x0A01-0x0A21 (2561-2593) were DroneCAN's standard range, and its central
+    heartbeat read as an anonymous type 0x0A01 & 3 = 1: an allocation request."""
+    assert all(20000 <= int(t) <= 20999 and int(t) not in TAKEN_VENDOR_IDS for t in MsgType)
+    assert int(MsgType.HEARTBEAT) % 4 == 0
+    for t in MsgType:  # node 0 sends only HEARTBEAT (the encoders refuse node 0 for anything else)
+        for node in range(0 if t is MsgType.HEARTBEAT else 1, 128):
+            type_id, src, anonymous = dronecan_reading(frame_id(t, node))
+            assert src == node and anonymous == (node == 0)
+            assert type_id == (0 if anonymous else int(t))
+    for encode in (lambda: ANY.encode_arm(0, 1, 0), lambda: ANY.encode_setpoint(0, np.eye(3), 1.0, 0)):
+        with pytest.raises(ForeignNodeError):
+            encode()
+    assert dronecan_reading((16 << 24) | (0x0A01 << 8)) == (1, 0, True)  # version 1's central heartbeat
+    assert all(2561 <= v <= 2593 for v in (0x0A01, 0x0A02, 0x0A10, 0x0A20, 0x0A21))
+
+
+# --------------------------------------------------------------------- HEARTBEAT: protocol version, unique ID
+
+
+def test_the_bridge_tracks_each_nodes_unique_id_and_counts_other_versions_and_other_boards():
+    """Node 1's heartbeat from its board (unique ID 0x53494C01, version 2), again, then from another board
+    (0xDEADBEEF) with the uptime still going up: one identity change, counted as a restart (counters afresh: the
+    ATT_TELEM counter last accepted is new again). Node 3 speaking version 1 twice: 2 mismatches, no change."""
+    from hardware_interface.bridge import TelemetryStore
+
+    store = TelemetryStore(Codec(ASM, role="central"), NODES)
+    att = ANY.encode_att_telem(1, np.eye(3), 10.0, 5)
+    store.on_message_received(att)
+    for uptime, uid in ((3, None), (4, None), (5, 0xDEADBEEF)):
+        store.on_message_received(ANY.encode_heartbeat(1, uptime, 0, 2, uid))
+    store.on_message_received(att)  # counter 5 again: a repeat before, new after the other board's heartbeat
+    for uptime in (7, 8):
+        store.on_message_received(ANY.encode_heartbeat(3, uptime, 0, 2, protocol_version=1))
+    ident = store.identity.as_dict()
+    assert ident == {
+        "unique_ids": {1: "0xDEADBEEF", 3: "0x53494C03"},
+        "versions": {1: 2, 3: 1},
+        "identity_changes": 1,
+        "version_mismatches": 2,
+    }
+    assert store.restarts == {1: 1, 2: 0, 3: 0}
+    assert store.nodes[1].att_seq == 2 and store.counters.repeated == 0
+    assert store.rejects.total == 0 and store.received == 7
+
+
+# --------------------------------------------------------------------- error frames (SocketCAN)
+
+
+def error_frame(classes: int, data: list[int] | None = None) -> can.Message:
+    """An error frame as python-can's SocketCAN interface delivers it: ``is_error_frame``, the class bits
+    (linux/can/error.h) in the ID (``can_id & 0x7FF``, no EFF flag), 8 data bytes (``CAN_ERR_DLC``)."""
+    return can.Message(arbitration_id=classes, is_extended_id=False, is_error_frame=True, dlc=8,
+                       data=bytes((data or []) + [0] * (8 - len(data or []))))  # fmt: skip
+
+
+def test_error_frames_decode_to_their_class_controller_status_and_state():
+    from hardware_interface.link import decode_error_frame
+
+    bus_off = decode_error_frame(error_frame(0x040))
+    assert (bus_off.classes, bus_off.state) == (("bus_off",), "bus-off")
+    warn = decode_error_frame(error_frame(0x004, [0, 0x04]))  # CAN_ERR_CRTL, data[1] CAN_ERR_CRTL_RX_WARNING
+    assert (warn.classes, warn.controller, warn.state) == (("controller",), ("rx_warning",), "error-warning")
+    passive = decode_error_frame(error_frame(0x004 | 0x200, [0, 0x20, 0, 0, 0, 0, 130, 12]))  # TX passive, counters
+    assert (passive.controller, passive.state, passive.tx_errors, passive.rx_errors) == (
+        ("tx_passive",), "error-passive", 130, 12,
+    )  # fmt: skip
+    active = decode_error_frame(error_frame(0x004, [0, 0x40]))
+    assert (active.controller, active.state) == (("back_to_active",), "error-active")
+    assert decode_error_frame(error_frame(0x100)).state == "error-active"  # controller restarted
+    prot = decode_error_frame(error_frame(0x008 | 0x080, [0, 0, 0x04, 0x0A]))  # stuff error in the data field
+    assert (prot.classes, prot.state, prot.tx_errors) == (("protocol", "bus_error"), None, None)
+    assert decode_error_frame(error_frame(0x002 | 0x020 | 0x001 | 0x010)).classes == (
+        "tx_timeout", "lost_arbitration", "transceiver", "no_ack",
+    )  # fmt: skip
+    assert decode_error_frame(error_frame(0x400)).unknown_bits == 0x400
+    with pytest.raises(ValueError, match="^frame 0x123 is not an error frame$"):
+        decode_error_frame(can.Message(arbitration_id=0x123))
+
+
+def test_the_bridge_counts_error_frames_apart_from_rejected_frames_and_reports_the_worst_state():
+    """Through the store (as the Notifier hands frames over): warning, error-passive with counters 128/0, bus-off,
+    restarted, a bus error; and one data frame that is no Swarmlink message. The 5 error frames are bus errors, not
+    rejects; the state ends error-active (restarted) after the worst, bus-off; the stats carry it all."""
+    from hardware_interface.bridge import CanBridge
+
+    bus = can.Bus(interface="virtual", channel=f"test-err-{uuid.uuid4().hex}", receive_own_messages=False)
+    try:
+        br = CanBridge(ASM, bus, notifier=False)
+        for f in (
+            error_frame(0x004, [0, 0x08]),
+            error_frame(0x204, [0, 0x20, 0, 0, 0, 0, 128, 0]),
+            error_frame(0x040),
+            error_frame(0x100),
+            error_frame(0x088, [0, 0, 0x01]),
+            can.Message(arbitration_id=0x1234, data=bytes(8)),
+        ):
+            br.store.on_message_received(f)
+        st = br.stats()
+    finally:
+        bus.shutdown()
+    assert st["bus_errors"] == {
+        "frames": 5,
+        "by_kind": {"bus_error": 1, "bus_off": 1, "controller": 2, "error_counters": 1, "protocol": 1,
+                    "restarted": 1, "tx_passive": 1, "tx_warning": 1},
+        "state": "error-active",
+        "worst": "bus-off",
+        "tx_errors": 128,
+        "rx_errors": 0,
+    }  # fmt: skip
+    assert st["rejected"] == {"UnknownFrameError": 1} and st["received"] == 0
+
+
+# --------------------------------------------------------------------- kernel filters
+
+
+def test_the_bridge_filters_its_bus_to_its_nodes_frames():
+    """It sets python-can filters for exactly its nodes' ATT_TELEM, RATE_TELEM and HEARTBEAT (3 x 3 exact 29-bit
+    IDs; SocketCAN applies them in the kernel, the virtual bus in software). On a virtual bus: of a setpoint (its
+    own kind of frame), node 9's telemetry, a standard frame and node 2's ATT_TELEM, only the last comes out."""
+    from hardware_interface.bridge import CanBridge
+    from hardware_interface.ids import central_rx_filters
+
+    filters = central_rx_filters(NODES)
+    assert len(filters) == 9 and all(f["can_mask"] == 0x1FFFFFFF and f["extended"] for f in filters)
+    assert [f["can_id"] for f in filters[:3]] == [0x0350A301, 0x0350A401, 0x1050A001]
+    ch = f"test-filters-{uuid.uuid4().hex}"
+    tx = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    rx = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    try:
+        CanBridge(ASM, rx, notifier=False)
+        assert rx.filters == filters
+        nine = can.Message(arbitration_id=frame_id(MsgType.ATT_TELEM, 9), data=bytes(8))
+        ours = ANY.encode_att_telem(2, np.eye(3), 1.0, 1)
+        for m in (
+            ANY.encode_setpoint(1, np.eye(3), 1.0, 0),
+            nine,
+            can.Message(arbitration_id=0x101, is_extended_id=False, data=bytes(8)),
+            ours,
+        ):
+            tx.send(m)
+        got = rx.recv(timeout=1.0)
+        assert got is not None and got.arbitration_id == ours.arbitration_id
+        assert rx.recv(timeout=0.05) is None
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
+
+def test_a_fault_injector_hands_the_filters_to_the_bus_it_wraps():
+    from hardware_interface.bus import FaultSpec, FaultyBus
+
+    inner = can.Bus(interface="virtual", channel=f"test-ff-{uuid.uuid4().hex}", receive_own_messages=False)
+    inner.set_filters([{"can_id": 1, "can_mask": 1, "extended": True}])
+    fb = FaultyBus(inner, FaultSpec())
+    try:
+        assert inner.filters == [{"can_id": 1, "can_mask": 1, "extended": True}]  # wrapping keeps them
+        fb.set_filters([{"can_id": 5, "can_mask": 0x1FFFFFFF, "extended": True}])
+        assert inner.filters == [{"can_id": 5, "can_mask": 0x1FFFFFFF, "extended": True}]
+    finally:
+        fb.shutdown()
+
+
+# --------------------------------------------------------------------- receive timestamps
+
+
+def test_receive_age_is_the_time_since_the_receive_timestamp_on_the_wall_clock():
+    from hardware_interface.link import MAX_CLOCK_OFFSET_S, receive_age
+
+    now = lambda: 1_700_000_000.0  # noqa: E731
+    assert receive_age(1_700_000_000.0 - 0.25, now) == pytest.approx(0.25, abs=1e-9)
+    assert receive_age(0.0, now) == 0.0  # python-can's default: never went through a bus
+    assert receive_age(1_700_000_000.0 + 0.01, now) == 0.0  # a clock step: not in the future
+    assert receive_age(1234.5, now) == 0.0  # an interface counting from its own power-up
+    assert receive_age(1_700_000_000.0 - MAX_CLOCK_OFFSET_S + 1, now) == pytest.approx(MAX_CLOCK_OFFSET_S - 1)
+    assert receive_age(math.nan, now) == 0.0 and receive_age(math.inf, now) == 0.0
+
+
+def test_link_freshness_counts_from_when_a_frame_was_received_not_from_when_the_bridge_saw_it():
+    """The bridge's update at t = 0 takes node 1's ATT_TELEM received just now, node 2's received 0.3 s ago (it sat
+    in a socket buffer while the process stalled) and node 3's without a timestamp: nodes 1 and 3 are fresh, node 2
+    is lost at once (0.3 s > telemetry_timeout 0.1 s); one update later node 2's next frame, received now, makes
+    it fresh again."""
+    import time as _time
+
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from hardware_interface.bridge import CanBridge
+
+    bus = can.Bus(interface="virtual", channel=f"test-age-{uuid.uuid4().hex}", receive_own_messages=False)
+    try:
+        b = DiagramBuilder()
+        br = b.AddSystem(CanBridge(ASM, bus, notifier=False))
+        b.Connect(b.AddSystem(ConstantVectorSource(np.tile([1.0, 0, 0, 0], 3))).get_output_port(),
+                  br.GetInputPort("attitude_command"))  # fmt: skip
+        b.Connect(b.AddSystem(ConstantVectorSource(np.full(3, 20.0))).get_output_port(),
+                  br.GetInputPort("thrust_command"))  # fmt: skip
+        diagram = b.Build()
+        ctx = diagram.CreateDefaultContext()
+        now = _time.time()
+        for node, stamp in ((1, now), (2, now - 0.3), (3, 0.0)):
+            m = ANY.encode_att_telem(node, np.eye(3), 10.0, 1)
+            m.timestamp = stamp
+            br.store.on_message_received(m)
+        from pydrake.systems.analysis import Simulator
+
+        sim = Simulator(diagram, ctx)
+        sim.AdvanceTo(0.0)
+        health = br.GetOutputPort("link_health").Eval(br.GetMyContextFromRoot(sim.get_context()))
+        assert health.tolist() == [1.0, 0.0, 1.0]
+        assert br.stats()["link_losses"] == 0  # (never healthy yet: not a loss)
+        m = ANY.encode_att_telem(2, np.eye(3), 10.0, 2)
+        m.timestamp = _time.time()
+        br.store.on_message_received(m)
+        sim.AdvanceTo(1.5 / 256.0)  # (the update at 1/256 runs in the step that starts there)
+        health = br.GetOutputPort("link_health").Eval(br.GetMyContextFromRoot(sim.get_context()))
+        assert health.tolist() == [1.0, 1.0, 1.0]
+    finally:
+        bus.shutdown()
+
+
+# --------------------------------------------------------------------- outages of 1 to 40 frames
+
+PERIOD = 1.0 / 256.0
+
+
+def first_accepted_after_outage(n_lost: int, modulus: int = 16, k0: int = 20) -> tuple[int, int]:
+    """A sender counting (k + 1) mod ``modulus`` on frame k; frames k0 .. k0 + n_lost - 1 lost. Returns (the first
+    frame index the tracker accepts after the outage, repeats counted)."""
+    c = CounterTracker(modulus)
+    for k in range(k0):
+        assert c.accept("n", (k + 1) % modulus)
+    k = k0 + n_lost
+    while not c.accept("n", (k + 1) % modulus):
+        k += 1
+    return k, c.repeated
+
+
+@pytest.mark.parametrize("modulus", [16, 256])
+def test_after_an_outage_of_1_to_40_frames_the_first_frame_is_new_unless_it_repeats_the_last_counter(modulus):
+    """For every outage of N = 1..40 frames the first frame after it (index k0 + N) is accepted, except when its
+    counter equals the last accepted one, (N + 1) mod m = 0: N = 15 and 31 for the 4-bit counter (ATT_SETPOINT,
+    ATT_TELEM), none up to 40 for the 8-bit one (RATE_TELEM, ARM_MODE; N = 255 would be). Then it is counted as a
+    repeat and the next frame, one period later, is accepted. (Version 1 refused N = 8..15 mod 16 for up to 8.)"""
+    for n in range(1, 41):
+        k, repeated = first_accepted_after_outage(n, modulus)
+        wraps = (n + 1) % modulus == 0
+        assert (k, repeated) == ((20 + n + 1, 1) if wraps else (20 + n, 0)), n
+    assert [n for n in range(1, 41) if first_accepted_after_outage(n, modulus)[1]] == (
+        [15, 31] if modulus == 16 else []
+    )
+
+
+class _OneNodeTelemetry:
+    """Builds a LeafSystem feeding the bridge's store every period (the frame of period k at k/256 s, counter
+    (k + 1) mod 16) for nodes 1..3, node 2's missing for periods k0 .. k0 + n_lost - 1."""
+
+    def __new__(cls, bridge, k0: int, n_lost: int):
+        from pydrake.systems.framework import LeafSystem
+
+        class Telemetry(LeafSystem):
+            def __init__(self):
+                super().__init__()
+                self.DeclarePeriodicPublishEvent(PERIOD, 0.0, self._send)
+
+            def _send(self, context) -> None:
+                k = round(context.get_time() / PERIOD)
+                for nid in NODES:
+                    if nid == 2 and k0 <= k < k0 + n_lost:
+                        continue
+                    bridge.store.on_message_received(ANY.encode_att_telem(nid, np.eye(3), 10.0, (k + 1) % 16))
+
+        return Telemetry()
+
+
+def link_health_rows(k0: int, n_lost: int, periods: int) -> tuple[np.ndarray, dict]:
+    """The bridge alone (no Notifier) with that telemetry for ``periods`` updates: node 2's link_health at each
+    update k = 0 .. periods - 1, and the bridge's stats."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from hardware_interface.bridge import CanBridge
+
+    rows: list[float] = []
+
+    class Bridge(CanBridge):
+        def _update(self, context, discrete_state) -> None:
+            super()._update(context, discrete_state)
+            rows.append(discrete_state.get_mutable_vector(self._xd).get_value()[11 + 10])  # node 2's health
+
+    class _Null(can.BusABC):
+        def __init__(self):
+            super().__init__(channel="null")
+
+        def send(self, msg, timeout=None) -> None:
+            pass
+
+        def _recv_internal(self, timeout):
+            return None, False
+
+    b = DiagramBuilder()
+    br = b.AddSystem(Bridge(ASM, _Null(), period=PERIOD, notifier=False))
+    b.Connect(b.AddSystem(ConstantVectorSource(np.tile([1.0, 0, 0, 0], 3))).get_output_port(),
+              br.GetInputPort("attitude_command"))  # fmt: skip
+    b.Connect(b.AddSystem(ConstantVectorSource(np.full(3, 20.0))).get_output_port(), br.GetInputPort("thrust_command"))
+    b.AddSystem(_OneNodeTelemetry(br, k0, n_lost))
+    Simulator(b.Build()).AdvanceTo((periods - 0.5) * PERIOD)
+    return np.array(rows), br.stats()
+
+
+def test_link_health_after_outages_of_1_to_40_frames_recovers_on_the_first_new_frame():
+    """Node 2's ATT_TELEM lost for N = 1..40 periods from period k0 = 10. Its last frame before is period 9's. The
+    bridge marks it lost at the first update with t - 9/256 > 0.1 s, period 9 + 26 = 35, so only outages of 26
+    frames or more lose it (N <= 25: healthy throughout). It is healthy again at the update that sees the first
+    accepted frame: period 10 + N, or 10 + N + 1 for N = 31, whose first frame repeats the last counter (a 4-bit
+    counter after 32 frames); exactly one link loss for N >= 26."""
+    k0 = 10
+    for n in range(1, 41):
+        health, st = link_health_rows(k0, n, periods=k0 + n + 4)
+        back = k0 + n + (1 if (n + 1) % 16 == 0 else 0)
+        lost = np.flatnonzero(health < 0.5).tolist()
+        assert lost == list(range(35, back)), (n, lost)  # empty for N <= 25
+        assert st["link_losses"] == (1 if lost else 0) and st["stale_counters"] == 0, n
+        assert st["repeated_counters"] == (1 if n in (15, 31) else 0), n
