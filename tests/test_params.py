@@ -330,7 +330,7 @@ def test_unknown_key_top_level(tmp_path):
 def test_unknown_key_in_payload():
     _raises(
         {"base": "prototype", "payload": {"mas": 1.5}},
-        "<dict>: unknown key 'payload.mas'; the keys allowed here are: inertia, mass",
+        "<dict>: unknown key 'payload.mas'; the keys allowed here are: fmu_position, inertia, mass",
     )
 
 

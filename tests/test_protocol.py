@@ -183,19 +183,21 @@ def test_heartbeat_round_trips_both_ways():
         @settings(max_examples=200, deadline=None)
         @given(
             node=st.sampled_from([CENTRAL_NODE_ID, *NODES]),
-            uptime=st.integers(0, 2**32 - 1),
+            uptime=st.integers(0, 2**24 - 1),
             health=st.integers(0, 3),
             mode=st.integers(0, 4),
-            vendor=st.integers(0, 65535),
+            uid=st.integers(0, 2**32 - 1),
+            version=st.integers(0, 7),
         )
-        def check(node, uptime, health, mode, vendor):
-            msg = ANY.encode_heartbeat(node, uptime, health, mode, vendor)
+        def check(node, uptime, health, mode, uid, version):
+            msg = ANY.encode_heartbeat(node, uptime, health, mode, uid, version)
             assert split_frame_id(msg.arbitration_id) == (16, MsgType.HEARTBEAT, node)
             assert_strict_cantools_accepts(msg)
             receiver = NODE if node == CENTRAL_NODE_ID else CENTRAL
             d = receiver.decode(over_the_bus(pair, msg))
             assert isinstance(d, Heartbeat)
-            assert (d.node_id, d.uptime_s, d.health, d.mode, d.vendor_status) == (node, uptime, health, mode, vendor)
+            assert (d.node_id, d.uptime_s, d.health, d.mode) == (node, uptime, health, mode)
+            assert (d.unique_id, d.protocol_version) == (uid, version)
             assert isinstance(d.health, Health) and isinstance(d.mode, Mode)
 
         check()
@@ -285,13 +287,14 @@ def test_cantools_with_the_template_dbc_reads_what_the_codec_reads():
         v, d = wire(msg), ANY.decode(msg)
         assert np.allclose(flu_to_frd(np.array([v["p"], v["q"], v["r"]])), d.w_B, atol=1e-15)
         assert (v["health"], v["counter"]) == (d.health, d.counter)
-        msg = ANY.encode_heartbeat(node, int(rng.integers(2**32)), 2, 4, int(rng.integers(65536)))
+        msg = ANY.encode_heartbeat(node, int(rng.integers(2**24)), 2, 4, int(rng.integers(2**32)))
         v, d = wire(msg), ANY.decode(msg)
-        assert (v["uptime_s"], v["health"], v["mode"], v["vendor_status"]) == (
+        assert (v["unique_id"], v["uptime_s"], v["health"], v["mode"], v["protocol_version"]) == (
+            d.unique_id,
             d.uptime_s,
             d.health,
             d.mode,
-            d.vendor_status,
+            d.protocol_version,
         )
 
 
@@ -299,10 +302,10 @@ def test_cantools_with_the_template_dbc_reads_what_the_codec_reads():
 
 
 def test_frame_ids_and_their_split():
-    assert [int(t) for t in MsgType] == [0x0A01, 0x0A02, 0x0A10, 0x0A20, 0x0A21]
-    assert frame_id(MsgType.ATT_SETPOINT, 2) == 0x020A1002
-    assert frame_id(MsgType.ARM_MODE, 127) == 0x010A027F
-    assert frame_id(MsgType.HEARTBEAT, 0) == 0x100A0100
+    assert [int(t) for t in MsgType] == [20640, 20641, 20642, 20643, 20644]  # 20640 = 0x50A0
+    assert frame_id(MsgType.ATT_SETPOINT, 2) == 0x0250A202
+    assert frame_id(MsgType.ARM_MODE, 127) == 0x0150A17F
+    assert frame_id(MsgType.HEARTBEAT, 0) == 0x1050A000
     for t in MsgType:
         for node in (0, 1, 3, 127):
             fid = frame_id(t, node)
@@ -376,10 +379,12 @@ def test_encode_rejects_bad_values_before_cantools(no_cantools_encode):
         (lambda: c.encode_rate_telem(1, [0, 0, 0], 4, 0), "RATE_TELEM: health = 4 is outside [0, 3]"),
         (lambda: c.encode_rate_telem(1, [0, 0, 0], 0, 256), "RATE_TELEM: counter = 256 is outside [0, 255]"),
         (lambda: c.encode_arm(1, 3, 0), "ARM_MODE: mode = 3 is outside [0, 2]"),
-        (lambda: c.encode_heartbeat(1, -1, 0, 0), "HEARTBEAT: uptime_s = -1 is outside [0, 4294967295]"),
-        (lambda: c.encode_heartbeat(1, 2**32, 0, 0), "HEARTBEAT: uptime_s = 4294967296 is outside [0, 4294967295]"),
+        (lambda: c.encode_heartbeat(1, -1, 0, 0), "HEARTBEAT: uptime_s = -1 is outside [0, 16777215]"),
+        (lambda: c.encode_heartbeat(1, 2**24, 0, 0), "HEARTBEAT: uptime_s = 16777216 is outside [0, 16777215]"),
         (lambda: c.encode_heartbeat(1, 5, 0, 5), "HEARTBEAT: mode = 5 is outside [0, 4]"),
-        (lambda: c.encode_heartbeat(1, 5, 0, 0, 65536), "HEARTBEAT: vendor_status = 65536 is outside [0, 65535]"),
+        (lambda: c.encode_heartbeat(1, 5, 0, 0, 2**32), "HEARTBEAT: unique_id = 4294967296 is outside [0, 4294967295]"),
+        (lambda: c.encode_heartbeat(1, 5, 0, 0, -1), "HEARTBEAT: unique_id = -1 is outside [0, 4294967295]"),
+        (lambda: c.encode_heartbeat(1, 5, 0, 0, 7, 8), "HEARTBEAT: protocol_version = 8 is outside [0, 7]"),
     ]
     for call, message in cases:
         with pytest.raises(OutOfRangeError, match=f"^{re.escape(message)}"):
@@ -434,7 +439,7 @@ def test_decode_rejects_each_kind_of_bad_frame():
             ANY.decode(msg)
     bad_health = bytearray(ANY.encode_rate_telem(1, [0, 0, 0], 0, 0).data)
     bad_health[6] = 4
-    with pytest.raises(OutOfRangeError, match=r"RATE_TELEM frame 0x030A2101: health = 4 decoded, outside \[0, 3\]"):
+    with pytest.raises(OutOfRangeError, match=r"RATE_TELEM frame 0x0350A401: health = 4 decoded, outside \[0, 3\]"):
         ANY.decode(can.Message(arbitration_id=frame_id(MsgType.RATE_TELEM, 1), data=bytes(bad_health)))
     bad_roll = bytearray(d)
     bad_roll[0:2] = (-32768).to_bytes(2, "little", signed=True)
@@ -450,7 +455,7 @@ def test_direction_is_checked_by_role():
     sp = ANY.encode_setpoint(1, np.eye(3), 1.0, 0)
     telem = ANY.encode_att_telem(1, np.eye(3), 1.0, 0)
     hb_node, hb_central = ANY.encode_heartbeat(1, 5, 0, 2), ANY.encode_heartbeat(0, 5, 0, 2)
-    with pytest.raises(WrongDirectionError, match="ATT_SETPOINT frame 0x020A1001 from the central arrived at a 'cent"):
+    with pytest.raises(WrongDirectionError, match="ATT_SETPOINT frame 0x0250A201 from the central arrived at a 'cent"):
         CENTRAL.decode(sp)
     with pytest.raises(WrongDirectionError, match="from node 1 arrived at a 'node' codec"):
         NODE.decode(telem)
@@ -519,7 +524,7 @@ def test_1e5_random_frames_only_raise_protocol_errors_and_every_rejection_is_cou
             m = [
                 CENTRAL.encode_att_telem(node, R, float(rng.uniform(0, TMAX[node])), int(rng.integers(16))),
                 CENTRAL.encode_rate_telem(node, rng.uniform(-30, 30, 3), int(rng.integers(4)), int(rng.integers(256))),
-                CENTRAL.encode_heartbeat(node, int(rng.integers(2**32)), int(rng.integers(4)), int(rng.integers(5))),
+                CENTRAL.encode_heartbeat(node, int(rng.integers(2**24)), int(rng.integers(4)), int(rng.integers(5))),
             ][int(rng.integers(3))]
             b = bytearray(m.data)
             for _ in range(int(rng.integers(0, 3))):
@@ -562,22 +567,25 @@ def test_1e5_random_frames_only_raise_protocol_errors_and_every_rejection_is_cou
 # --------------------------------------------------------------------- counters and reject counts
 
 
-def test_counter_tracker_wraps_and_counts_repeats_and_stale():
+def test_counter_tracker_takes_any_other_counter_and_refuses_only_a_repeat():
+    """One sender's frames arrive in order on CAN, so any counter other than the last accepted one is new, however
+    far ahead (frames were lost in between); the same counter again is a repeat. Nothing is ever stale."""
     c = CounterTracker(16)
     assert c.accept("a", 14)  # first frame always accepted
     assert c.accept("a", 15)
     assert c.accept("a", 0)  # 15 -> 0: wrap
     assert not c.accept("a", 0) and c.repeated == 1
-    assert not c.accept("a", 15) and c.stale == 1  # older
-    assert c.accept("a", 8)  # 8 ahead: the most a frame may be ahead (m/2)
-    assert not c.accept("a", 1) and c.stale == 2  # 9 ahead = 7 behind: stale
-    assert c.accept("b", 3) and c.last("a") == 8 and c.last("b") == 3  # keys are independent
+    assert c.accept("a", 15)  # 15 ahead (14 frames lost): new
+    assert c.accept("a", 8)  # 9 ahead: new (the old rule called 9..15 ahead stale)
+    assert c.accept("a", 1)
+    assert c.accept("b", 3) and c.last("a") == 1 and c.last("b") == 3  # keys are independent
     c.reset("a")
-    assert c.accept("a", 2) and c.accepted == 6
+    assert c.accept("a", 1) and c.accepted == 8  # after a reset even the last counter is new
     c.reset()
-    assert c.last("b") is None
+    assert c.last("b") is None and c.stale == 0
     big = CounterTracker(256)
-    assert big.accept(1, 255) and big.accept(1, 0) and big.accept(1, 128) and not big.accept(1, 1)  # 129 ahead
+    assert big.accept(1, 255) and big.accept(1, 0) and big.accept(1, 128) and big.accept(1, 1)  # 129 ahead: new
+    assert not big.accept(1, 1) and big.repeated == 1 and big.stale == 0
     with pytest.raises(OutOfRangeError):
         c.accept("a", 16)
     with pytest.raises(ValueError):
@@ -629,7 +637,7 @@ def test_dbc_for_assembly_decodes_a_real_frame_of_node_2():
 def test_codec_refuses_a_dbc_that_is_not_the_template(tmp_path):
     p = tmp_path / "asm.dbc"
     p.write_text(dbc_for_assembly(ASM))  # per-node copies: no node-0 templates (but HEARTBEAT_CENTRAL)
-    with pytest.raises(ProtocolError, match=r"frame 0x100A0100 must be the 8-byte extended message HEARTBEAT"):
+    with pytest.raises(ProtocolError, match=r"frame 0x1050A000 must be the 8-byte extended message HEARTBEAT"):
         Codec(ASM, dbc_path=p)
     with pytest.raises(ProtocolError, match="cannot load the Swarmlink DBC"):
         Codec(ASM, dbc_path=tmp_path / "missing.dbc")
@@ -664,7 +672,7 @@ def test_dbc_for_assembly_names_every_sender_receiver_and_comment():
     quadrotor's heartbeat: that quadrotor) and received by the other end; the central's heartbeat received by
     every quadrotor; each comment the template's, prefixed with whose frame it is; the template's version."""
     db = cantools.database.load_string(dbc_for_assembly(ASM), database_format="dbc")
-    assert db.version == TEMPLATE.version == "swarmlink 1.0"
+    assert db.version == TEMPLATE.version == "swarmlink 2"
     assert [(n.name, n.comment) for n in db.nodes] == [
         ("CENTRAL", "the central computer (node 0)"),
         ("N1", "quadrotor 'sub1', node 1, thrust_max 40 N"),
@@ -683,7 +691,7 @@ def test_dbc_for_assembly_names_every_sender_receiver_and_comment():
             assert m.comment == f"Node {n} ({s.name}). {template.comment}"
             assert [sig.name for sig in m.signals] == [sig.name for sig in template.signals]
     hb = db.get_message_by_name("HEARTBEAT_CENTRAL")
-    assert hb.frame_id == 0x100A0100 and hb.senders == ["CENTRAL"]
+    assert hb.frame_id == 0x1050A000 and hb.senders == ["CENTRAL"]
     assert {tuple(sig.receivers) for sig in hb.signals} == {("N1", "N2", "N3")}
     assert hb.comment == f"The central computer. {TEMPLATE.get_message_by_name('HEARTBEAT').comment}"
     # the template itself is left as it was (the copies are deep)
@@ -693,8 +701,8 @@ def test_dbc_for_assembly_names_every_sender_receiver_and_comment():
 
 
 def test_counter_tracker_edges():
-    """The smallest modulus, 2: half = 1, so only the other value is new. Non-integers are refused; resetting one
-    key (or one never seen) leaves the others; every repeat is counted."""
+    """The smallest modulus, 2: only the other value is new. Non-integers are refused; resetting one key (or one
+    never seen) leaves the others; every repeat is counted."""
     two = CounterTracker(2)
     assert two.accept("k", 0) and two.accept("k", 1) and two.accept("k", 0) and not two.accept("k", 0)
     for bad in (1, 0, 2.5, 16.0, True, "16"):
@@ -737,18 +745,18 @@ def test_codec_names_what_is_wrong_with_a_dbc(tmp_path):
     renamed: the codec says which frame and what it found."""
     text = DBC_PATH.read_text()
     arm, sp = str(frame_id(MsgType.ARM_MODE, 0) | 0x80000000), str(frame_id(MsgType.ATT_SETPOINT, 0) | 0x80000000)
-    assert (arm, sp) == ("2164916736", "2181697536")  # the DBC writes extended IDs with bit 31 set
+    assert (arm, sp) == ("2169544960", "2186322432")  # the DBC writes extended IDs with bit 31 set
     moved = tmp_path / "moved.dbc"
     moved.write_text(text.replace(arm, str(int(arm) + 5)))
     with pytest.raises(
-        ProtocolError, match=rf"^{re.escape(str(moved))}: no message with frame ID 0x010A0200 \(ARM_MODE\)$"
+        ProtocolError, match=rf"^{re.escape(str(moved))}: no message with frame ID 0x0150A100 \(ARM_MODE\)$"
     ):
         Codec(ASM, dbc_path=moved)
     renamed = tmp_path / "renamed.dbc"
     renamed.write_text(text.replace(f"BO_ {sp} ATT_SETPOINT:", f"BO_ {sp} ATT_SP:"))
     with pytest.raises(
         ProtocolError,
-        match=rf"^{re.escape(str(renamed))}: frame 0x020A1000 must be the 8-byte extended message ATT_SETPOINT, "
+        match=rf"^{re.escape(str(renamed))}: frame 0x0250A200 must be the 8-byte extended message ATT_SETPOINT, "
         r"found ATT_SP \(8 bytes, extended=True\)$",
     ):
         Codec(ASM, dbc_path=renamed)
@@ -781,8 +789,10 @@ def test_a_fresh_codec_takes_its_ranges_from_the_dbc_to_the_quantum():
     arm = Codec(ASM).encode_arm(2, Mode.OFFBOARD, 200)
     assert bytes(arm.data) == bytes([2, 200, 0, 0, 0, 0, 0, 0])
     assert (NODE.decode(arm).mode, NODE.decode(arm).counter) == (Mode.OFFBOARD, 200)
-    hb = Codec(ASM).encode_heartbeat(3, 7, Health.WARNING, Mode.HOLD)  # vendor_status defaults to 0
-    assert bytes(hb.data) == bytes([7, 0, 0, 0, 1, 3, 0, 0])
+    # the emulated node 3's unique ID 0x53494C03 ("SIL" 3) by default, uptime 7 (24 bits), then health 1 |
+    # mode 3 << 2 | protocol version 2 << 5 = 0x4D
+    hb = Codec(ASM).encode_heartbeat(3, 7, Health.WARNING, Mode.HOLD)
+    assert bytes(hb.data) == bytes([0x03, 0x4C, 0x49, 0x53, 7, 0, 0, 0x4D])
     bad = bytearray(Codec(ASM).encode_rate_telem(1, [0, 0, 0], 0, 0).data)
     bad[6] = 4
     with pytest.raises(OutOfRangeError, match="health = 4 decoded"):
@@ -805,7 +815,7 @@ def test_frame_id_and_split_refuse_non_integers_and_take_zero():
             split_frame_id(bad)  # type: ignore[arg-type]
     with pytest.raises(UnknownFrameError, match=r"^message type 4660 is not a Swarmlink MsgType$"):
         frame_id(0x1234, 1)  # type: ignore[arg-type]
-    assert split_frame_id(0) == (0, 0, 0) and frame_id(MsgType.HEARTBEAT, 0) == (16 << 24) | (0x0A01 << 8)
+    assert split_frame_id(0) == (0, 0, 0) and frame_id(MsgType.HEARTBEAT, 0) == (16 << 24) | (20640 << 8)
 
 
 def test_rotation_checks_each_orthonormality_condition():
@@ -857,8 +867,8 @@ def test_value_errors_are_exact():
 
 
 def test_decode_errors_describe_the_frame():
-    """Bits of the ID spelt out by hand: 0x1FFFFFFF is priority 31, type 0xFFFF, bit 7 1; 0x12345678 is priority
-    0x12 = 18, type 0x3456, bit 7 0; 0x12345680 has bit 7 1 and bit 8 0."""
+    """Bits of the ID spelt out by hand: 0x1FFFFFFF is priority 31, type 0xFFFF = 65535, bit 7 1; 0x12345678 is
+    priority 0x12 = 18, type 0x3456 = 13398, bit 7 0; 0x12345680 has bit 7 1 and bit 8 0."""
     cases = [
         (can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes(8)),
          "frame 0x123 is a standard 11-bit frame; Swarmlink uses extended data frames"),
@@ -868,13 +878,13 @@ def test_decode_errors_describe_the_frame():
          "frame 0x123 is an error frame; Swarmlink uses extended data frames"),
         (can.Message(arbitration_id=1 << 29, data=bytes(8)), "arbitration ID 0x20000000 is not a 29-bit ID"),
         (can.Message(arbitration_id=0, data=bytes(8)),
-         "frame 0x00000000 (priority 0, type 0x0000, bit 7 0) is no Swarmlink message"),
+         "frame 0x00000000 (priority 0, type 0, bit 7 0) is no Swarmlink message"),
         (can.Message(arbitration_id=0x1FFFFFFF, data=bytes(8)),
-         "frame 0x1FFFFFFF (priority 31, type 0xFFFF, bit 7 1) is no Swarmlink message"),
+         "frame 0x1FFFFFFF (priority 31, type 65535, bit 7 1) is no Swarmlink message"),
         (can.Message(arbitration_id=0x12345678, data=bytes(8)),
-         "frame 0x12345678 (priority 18, type 0x3456, bit 7 0) is no Swarmlink message"),
+         "frame 0x12345678 (priority 18, type 13398, bit 7 0) is no Swarmlink message"),
         (can.Message(arbitration_id=0x12345680, data=bytes(8)),
-         "frame 0x12345680 (priority 18, type 0x3456, bit 7 1) is no Swarmlink message"),
+         "frame 0x12345680 (priority 18, type 13398, bit 7 1) is no Swarmlink message"),
     ]  # fmt: skip
     for msg, text in cases:
         with pytest.raises(UnknownFrameError, match=f"^{re.escape(text)}$"):
@@ -893,3 +903,356 @@ def test_every_reflection_is_refused_and_a_bool_is_no_counter():
             ANY.encode_att_telem(1, M, 1.0, 0)
     with pytest.raises(OutOfRangeError, match=r"^ATT_SETPOINT: counter = True is not an integer$"):
         ANY.encode_setpoint(1, np.eye(3), 1.0, True)
+
+
+# --------------------------------------------------------------------- DroneCAN on the same bus
+
+
+def dronecan_reading(arbitration_id: int) -> tuple[int, int, bool]:
+    """(data type ID, source node, anonymous) as DroneCAN reads a 29-bit message frame (libuavcan's
+    ``Frame::parse``): source node = bits 6..0, service flag = bit 7, type = bits 23..8 — of which only the low 2
+    bits for an anonymous frame (source node 0), the rest being a discriminator."""
+    assert not arbitration_id & 0x80, "a service frame"
+    src = arbitration_id & 0x7F
+    type_id = (arbitration_id >> 8) & 0xFFFF
+    return (type_id & 3 if src == 0 else type_id), src, src == 0
+
+
+# Message type IDs in DroneCAN's vendor range that published definitions use (github.com/dronecan/DSDL: ardupilot,
+# com.xckj, com.volz, com.aeronavics, cuav, ion, mppt, remoteid and the SIYI ESCs; 20100 is SIYI_ESC_ID_Get).
+TAKEN_VENDOR_IDS = {
+    *range(20000, 20011), 20020, 20035, 20036, 20050, 20100, 20101, 20110, 20111, 20130, 20131, *range(20150, 20158),
+    20300, 20540, 20790, 20791, 20792, 20800, 20801, 20802, 20809,
+}  # fmt: skip
+
+
+def test_every_frame_is_a_dronecan_vendor_type_no_definition_uses_and_node_0_reads_as_no_message():
+    """Every Swarmlink frame ID, to every node 0..127, read as DroneCAN reads it: a message type in the vendor range
+    20000-20999 that no published definition uses (so PX4's uavcan driver and the DroneCAN GUI tool find no
+    definition and drop it), or — the central's HEARTBEAT from node 0 — an anonymous frame of type 20640 & 3 = 0,
+    which no message has (1 would be uavcan.protocol.dynamic_node_id.Allocation, which PX4's allocation server
+    acts on). Version 1's types 0x0A01-0x0A21 (2561-2593) were DroneCAN's standard range, and its central
+    heartbeat read as an anonymous type 0x0A01 & 3 = 1: an allocation request."""
+    assert all(20000 <= int(t) <= 20999 and int(t) not in TAKEN_VENDOR_IDS for t in MsgType)
+    assert int(MsgType.HEARTBEAT) % 4 == 0
+    for t in MsgType:  # node 0 sends only HEARTBEAT (the encoders refuse node 0 for anything else)
+        for node in range(0 if t is MsgType.HEARTBEAT else 1, 128):
+            type_id, src, anonymous = dronecan_reading(frame_id(t, node))
+            assert src == node and anonymous == (node == 0)
+            assert type_id == (0 if anonymous else int(t))
+    for encode in (lambda: ANY.encode_arm(0, 1, 0), lambda: ANY.encode_setpoint(0, np.eye(3), 1.0, 0)):
+        with pytest.raises(ForeignNodeError):
+            encode()
+    assert dronecan_reading((16 << 24) | (0x0A01 << 8)) == (1, 0, True)  # version 1's central heartbeat
+    assert all(2561 <= v <= 2593 for v in (0x0A01, 0x0A02, 0x0A10, 0x0A20, 0x0A21))
+
+
+# --------------------------------------------------------------------- HEARTBEAT: protocol version, unique ID
+
+
+def test_the_bridge_tracks_each_nodes_unique_id_and_counts_other_versions_and_other_boards():
+    """Node 1's heartbeat from its board (unique ID 0x53494C01, version 2), again, then from another board
+    (0xDEADBEEF) with the uptime still going up: one identity change, counted as a restart (counters afresh: the
+    ATT_TELEM counter last accepted is new again). Node 3 speaking version 1 twice: 2 mismatches, no change."""
+    from hardware_interface.bridge import TelemetryStore
+
+    store = TelemetryStore(Codec(ASM, role="central"), NODES)
+    att = ANY.encode_att_telem(1, np.eye(3), 10.0, 5)
+    store.on_message_received(att)
+    for uptime, uid in ((3, None), (4, None), (5, 0xDEADBEEF)):
+        store.on_message_received(ANY.encode_heartbeat(1, uptime, 0, 2, uid))
+    store.on_message_received(att)  # counter 5 again: a repeat before, new after the other board's heartbeat
+    for uptime in (7, 8):
+        store.on_message_received(ANY.encode_heartbeat(3, uptime, 0, 2, protocol_version=1))
+    ident = store.identity.as_dict()
+    assert ident == {
+        "unique_ids": {1: "0xDEADBEEF", 3: "0x53494C03"},
+        "versions": {1: 2, 3: 1},
+        "identity_changes": 1,
+        "version_mismatches": 2,
+    }
+    assert store.restarts == {1: 1, 2: 0, 3: 0}
+    assert store.nodes[1].att_seq == 2 and store.counters.repeated == 0
+    assert store.rejects.total == 0 and store.received == 7
+
+
+# --------------------------------------------------------------------- error frames (SocketCAN)
+
+
+def error_frame(classes: int, data: list[int] | None = None) -> can.Message:
+    """An error frame as python-can's SocketCAN interface delivers it: ``is_error_frame``, the class bits
+    (linux/can/error.h) in the ID (``can_id & 0x7FF``, no EFF flag), 8 data bytes (``CAN_ERR_DLC``)."""
+    return can.Message(arbitration_id=classes, is_extended_id=False, is_error_frame=True, dlc=8,
+                       data=bytes((data or []) + [0] * (8 - len(data or []))))  # fmt: skip
+
+
+def test_error_frames_decode_to_their_class_controller_status_and_state():
+    from hardware_interface.link import decode_error_frame
+
+    bus_off = decode_error_frame(error_frame(0x040))
+    assert (bus_off.classes, bus_off.state) == (("bus_off",), "bus-off")
+    warn = decode_error_frame(error_frame(0x004, [0, 0x04]))  # CAN_ERR_CRTL, data[1] CAN_ERR_CRTL_RX_WARNING
+    assert (warn.classes, warn.controller, warn.state) == (("controller",), ("rx_warning",), "error-warning")
+    passive = decode_error_frame(error_frame(0x004 | 0x200, [0, 0x20, 0, 0, 0, 0, 130, 12]))  # TX passive, counters
+    assert (passive.controller, passive.state, passive.tx_errors, passive.rx_errors) == (
+        ("tx_passive",), "error-passive", 130, 12,
+    )  # fmt: skip
+    active = decode_error_frame(error_frame(0x004, [0, 0x40]))
+    assert (active.controller, active.state) == (("back_to_active",), "error-active")
+    assert decode_error_frame(error_frame(0x100)).state == "error-active"  # controller restarted
+    prot = decode_error_frame(error_frame(0x008 | 0x080, [0, 0, 0x04, 0x0A]))  # stuff error in the data field
+    assert (prot.classes, prot.state, prot.tx_errors) == (("protocol", "bus_error"), None, None)
+    assert decode_error_frame(error_frame(0x002 | 0x020 | 0x001 | 0x010)).classes == (
+        "tx_timeout", "lost_arbitration", "transceiver", "no_ack",
+    )  # fmt: skip
+    assert decode_error_frame(error_frame(0x400)).unknown_bits == 0x400
+    with pytest.raises(ValueError, match="^frame 0x123 is not an error frame$"):
+        decode_error_frame(can.Message(arbitration_id=0x123))
+
+
+def test_the_bridge_counts_error_frames_apart_from_rejected_frames_and_reports_the_worst_state():
+    """Through the store (as the Notifier hands frames over): warning, error-passive with counters 128/0, bus-off,
+    restarted, a bus error; and one data frame that is no Swarmlink message. The 5 error frames are bus errors, not
+    rejects; the state ends error-active (restarted) after the worst, bus-off; the stats carry it all."""
+    from hardware_interface.bridge import CanBridge
+
+    bus = can.Bus(interface="virtual", channel=f"test-err-{uuid.uuid4().hex}", receive_own_messages=False)
+    try:
+        br = CanBridge(ASM, bus, notifier=False)
+        for f in (
+            error_frame(0x004, [0, 0x08]),
+            error_frame(0x204, [0, 0x20, 0, 0, 0, 0, 128, 0]),
+            error_frame(0x040),
+            error_frame(0x100),
+            error_frame(0x088, [0, 0, 0x01]),
+            can.Message(arbitration_id=0x1234, data=bytes(8)),
+        ):
+            br.store.on_message_received(f)
+        st = br.stats()
+    finally:
+        bus.shutdown()
+    assert st["bus_errors"] == {
+        "frames": 5,
+        "by_kind": {"bus_error": 1, "bus_off": 1, "controller": 2, "error_counters": 1, "protocol": 1,
+                    "restarted": 1, "tx_passive": 1, "tx_warning": 1},
+        "state": "error-active",
+        "worst": "bus-off",
+        "tx_errors": 128,
+        "rx_errors": 0,
+    }  # fmt: skip
+    assert st["rejected"] == {"UnknownFrameError": 1} and st["received"] == 0
+
+
+# --------------------------------------------------------------------- kernel filters
+
+
+def test_the_bridge_filters_its_bus_to_its_nodes_frames():
+    """It sets python-can filters for exactly its nodes' ATT_TELEM, RATE_TELEM and HEARTBEAT (3 x 3 exact 29-bit
+    IDs; SocketCAN applies them in the kernel, the virtual bus in software). On a virtual bus: of a setpoint (its
+    own kind of frame), node 9's telemetry, a standard frame and node 2's ATT_TELEM, only the last comes out."""
+    from hardware_interface.bridge import CanBridge
+    from hardware_interface.ids import central_rx_filters
+
+    filters = central_rx_filters(NODES)
+    assert len(filters) == 9 and all(f["can_mask"] == 0x1FFFFFFF and f["extended"] for f in filters)
+    assert [f["can_id"] for f in filters[:3]] == [0x0350A301, 0x0350A401, 0x1050A001]
+    ch = f"test-filters-{uuid.uuid4().hex}"
+    tx = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    rx = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    try:
+        CanBridge(ASM, rx, notifier=False)
+        assert rx.filters == filters
+        nine = can.Message(arbitration_id=frame_id(MsgType.ATT_TELEM, 9), data=bytes(8))
+        ours = ANY.encode_att_telem(2, np.eye(3), 1.0, 1)
+        for m in (
+            ANY.encode_setpoint(1, np.eye(3), 1.0, 0),
+            nine,
+            can.Message(arbitration_id=0x101, is_extended_id=False, data=bytes(8)),
+            ours,
+        ):
+            tx.send(m)
+        got = rx.recv(timeout=1.0)
+        assert got is not None and got.arbitration_id == ours.arbitration_id
+        assert rx.recv(timeout=0.05) is None
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
+
+def test_a_fault_injector_hands_the_filters_to_the_bus_it_wraps():
+    from hardware_interface.bus import FaultSpec, FaultyBus
+
+    inner = can.Bus(interface="virtual", channel=f"test-ff-{uuid.uuid4().hex}", receive_own_messages=False)
+    inner.set_filters([{"can_id": 1, "can_mask": 1, "extended": True}])
+    fb = FaultyBus(inner, FaultSpec())
+    try:
+        assert inner.filters == [{"can_id": 1, "can_mask": 1, "extended": True}]  # wrapping keeps them
+        fb.set_filters([{"can_id": 5, "can_mask": 0x1FFFFFFF, "extended": True}])
+        assert inner.filters == [{"can_id": 5, "can_mask": 0x1FFFFFFF, "extended": True}]
+    finally:
+        fb.shutdown()
+
+
+# --------------------------------------------------------------------- receive timestamps
+
+
+def test_receive_age_is_the_time_since_the_receive_timestamp_on_the_wall_clock():
+    from hardware_interface.link import MAX_CLOCK_OFFSET_S, receive_age
+
+    now = lambda: 1_700_000_000.0  # noqa: E731
+    assert receive_age(1_700_000_000.0 - 0.25, now) == pytest.approx(0.25, abs=1e-9)
+    assert receive_age(0.0, now) == 0.0  # python-can's default: never went through a bus
+    assert receive_age(1_700_000_000.0 + 0.01, now) == 0.0  # a clock step: not in the future
+    assert receive_age(1234.5, now) == 0.0  # an interface counting from its own power-up
+    assert receive_age(1_700_000_000.0 - MAX_CLOCK_OFFSET_S + 1, now) == pytest.approx(MAX_CLOCK_OFFSET_S - 1)
+    assert receive_age(math.nan, now) == 0.0 and receive_age(math.inf, now) == 0.0
+
+
+def test_link_freshness_counts_from_when_a_frame_was_received_not_from_when_the_bridge_saw_it():
+    """The bridge's update at t = 0 takes node 1's ATT_TELEM received just now, node 2's received 0.3 s ago (it sat
+    in a socket buffer while the process stalled) and node 3's without a timestamp: nodes 1 and 3 are fresh, node 2
+    is lost at once (0.3 s > telemetry_timeout 0.1 s); one update later node 2's next frame, received now, makes
+    it fresh again."""
+    import time as _time
+
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from hardware_interface.bridge import CanBridge
+
+    bus = can.Bus(interface="virtual", channel=f"test-age-{uuid.uuid4().hex}", receive_own_messages=False)
+    try:
+        b = DiagramBuilder()
+        br = b.AddSystem(CanBridge(ASM, bus, notifier=False))
+        b.Connect(b.AddSystem(ConstantVectorSource(np.tile([1.0, 0, 0, 0], 3))).get_output_port(),
+                  br.GetInputPort("attitude_command"))  # fmt: skip
+        b.Connect(b.AddSystem(ConstantVectorSource(np.full(3, 20.0))).get_output_port(),
+                  br.GetInputPort("thrust_command"))  # fmt: skip
+        diagram = b.Build()
+        ctx = diagram.CreateDefaultContext()
+        now = _time.time()
+        for node, stamp in ((1, now), (2, now - 0.3), (3, 0.0)):
+            m = ANY.encode_att_telem(node, np.eye(3), 10.0, 1)
+            m.timestamp = stamp
+            br.store.on_message_received(m)
+        from pydrake.systems.analysis import Simulator
+
+        sim = Simulator(diagram, ctx)
+        sim.AdvanceTo(0.0)
+        health = br.GetOutputPort("link_health").Eval(br.GetMyContextFromRoot(sim.get_context()))
+        assert health.tolist() == [1.0, 0.0, 1.0]
+        assert br.stats()["link_losses"] == 0  # (never healthy yet: not a loss)
+        m = ANY.encode_att_telem(2, np.eye(3), 10.0, 2)
+        m.timestamp = _time.time()
+        br.store.on_message_received(m)
+        sim.AdvanceTo(1.5 / 256.0)  # (the update at 1/256 runs in the step that starts there)
+        health = br.GetOutputPort("link_health").Eval(br.GetMyContextFromRoot(sim.get_context()))
+        assert health.tolist() == [1.0, 1.0, 1.0]
+    finally:
+        bus.shutdown()
+
+
+# --------------------------------------------------------------------- outages of 1 to 40 frames
+
+PERIOD = 1.0 / 256.0
+
+
+def first_accepted_after_outage(n_lost: int, modulus: int = 16, k0: int = 20) -> tuple[int, int]:
+    """A sender counting (k + 1) mod ``modulus`` on frame k; frames k0 .. k0 + n_lost - 1 lost. Returns (the first
+    frame index the tracker accepts after the outage, repeats counted)."""
+    c = CounterTracker(modulus)
+    for k in range(k0):
+        assert c.accept("n", (k + 1) % modulus)
+    k = k0 + n_lost
+    while not c.accept("n", (k + 1) % modulus):
+        k += 1
+    return k, c.repeated
+
+
+@pytest.mark.parametrize("modulus", [16, 256])
+def test_after_an_outage_of_1_to_40_frames_the_first_frame_is_new_unless_it_repeats_the_last_counter(modulus):
+    """For every outage of N = 1..40 frames the first frame after it (index k0 + N) is accepted, except when its
+    counter equals the last accepted one, (N + 1) mod m = 0: N = 15 and 31 for the 4-bit counter (ATT_SETPOINT,
+    ATT_TELEM), none up to 40 for the 8-bit one (RATE_TELEM, ARM_MODE; N = 255 would be). Then it is counted as a
+    repeat and the next frame, one period later, is accepted. (Version 1 refused N = 8..15 mod 16 for up to 8.)"""
+    for n in range(1, 41):
+        k, repeated = first_accepted_after_outage(n, modulus)
+        wraps = (n + 1) % modulus == 0
+        assert (k, repeated) == ((20 + n + 1, 1) if wraps else (20 + n, 0)), n
+    assert [n for n in range(1, 41) if first_accepted_after_outage(n, modulus)[1]] == (
+        [15, 31] if modulus == 16 else []
+    )
+
+
+class _OneNodeTelemetry:
+    """Builds a LeafSystem feeding the bridge's store every period (the frame of period k at k/256 s, counter
+    (k + 1) mod 16) for nodes 1..3, node 2's missing for periods k0 .. k0 + n_lost - 1."""
+
+    def __new__(cls, bridge, k0: int, n_lost: int):
+        from pydrake.systems.framework import LeafSystem
+
+        class Telemetry(LeafSystem):
+            def __init__(self):
+                super().__init__()
+                self.DeclarePeriodicPublishEvent(PERIOD, 0.0, self._send)
+
+            def _send(self, context) -> None:
+                k = round(context.get_time() / PERIOD)
+                for nid in NODES:
+                    if nid == 2 and k0 <= k < k0 + n_lost:
+                        continue
+                    bridge.store.on_message_received(ANY.encode_att_telem(nid, np.eye(3), 10.0, (k + 1) % 16))
+
+        return Telemetry()
+
+
+def link_health_rows(k0: int, n_lost: int, periods: int) -> tuple[np.ndarray, dict]:
+    """The bridge alone (no Notifier) with that telemetry for ``periods`` updates: node 2's link_health at each
+    update k = 0 .. periods - 1, and the bridge's stats."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from hardware_interface.bridge import CanBridge
+
+    rows: list[float] = []
+
+    class Bridge(CanBridge):
+        def _update(self, context, discrete_state) -> None:
+            super()._update(context, discrete_state)
+            rows.append(discrete_state.get_mutable_vector(self._xd).get_value()[11 + 10])  # node 2's health
+
+    class _Null(can.BusABC):
+        def __init__(self):
+            super().__init__(channel="null")
+
+        def send(self, msg, timeout=None) -> None:
+            pass
+
+        def _recv_internal(self, timeout):
+            return None, False
+
+    b = DiagramBuilder()
+    br = b.AddSystem(Bridge(ASM, _Null(), period=PERIOD, notifier=False))
+    b.Connect(b.AddSystem(ConstantVectorSource(np.tile([1.0, 0, 0, 0], 3))).get_output_port(),
+              br.GetInputPort("attitude_command"))  # fmt: skip
+    b.Connect(b.AddSystem(ConstantVectorSource(np.full(3, 20.0))).get_output_port(), br.GetInputPort("thrust_command"))
+    b.AddSystem(_OneNodeTelemetry(br, k0, n_lost))
+    Simulator(b.Build()).AdvanceTo((periods - 0.5) * PERIOD)
+    return np.array(rows), br.stats()
+
+
+def test_link_health_after_outages_of_1_to_40_frames_recovers_on_the_first_new_frame():
+    """Node 2's ATT_TELEM lost for N = 1..40 periods from period k0 = 10. Its last frame before is period 9's. The
+    bridge marks it lost at the first update with t - 9/256 > 0.1 s, period 9 + 26 = 35, so only outages of 26
+    frames or more lose it (N <= 25: healthy throughout). It is healthy again at the update that sees the first
+    accepted frame: period 10 + N, or 10 + N + 1 for N = 31, whose first frame repeats the last counter (a 4-bit
+    counter after 32 frames); exactly one link loss for N >= 26."""
+    k0 = 10
+    for n in range(1, 41):
+        health, st = link_health_rows(k0, n, periods=k0 + n + 4)
+        back = k0 + n + (1 if (n + 1) % 16 == 0 else 0)
+        lost = np.flatnonzero(health < 0.5).tolist()
+        assert lost == list(range(35, back)), (n, lost)  # empty for N <= 25
+        assert st["link_losses"] == (1 if lost else 0) and st["stale_counters"] == 0, n
+        assert st["repeated_counters"] == (1 if n in (15, 31) else 0), n
