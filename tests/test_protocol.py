@@ -1256,3 +1256,164 @@ def test_link_health_after_outages_of_1_to_40_frames_recovers_on_the_first_new_f
         assert lost == list(range(35, back)), (n, lost)  # empty for N <= 25
         assert st["link_losses"] == (1 if lost else 0) and st["stale_counters"] == 0, n
         assert st["repeated_counters"] == (1 if n in (15, 31) else 0), n
+
+
+# --------------------------------------------------------------------- 10^5 random and 10^5 bit-flipped frames,
+# into the bridge's receive path (the Notifier's listener) and the node's (its bus drain)
+
+TEMPLATE_IDS = {frame_id(t, 0): t for t in MsgType}
+STRUCTURAL = ("UnknownFrameError", "BadLengthError", "ForeignNodeError", "WrongDirectionError")
+
+
+def expected_reason(m: can.Message, role: str) -> str | None:
+    """What ``Codec.decode`` must say of frame ``m`` by its documented order of checks (frame kind, ID, length,
+    node, direction), before it looks at the values: the error's class name, or None (the values decide)."""
+    from hardware_interface.ids import DIRECTION, Direction
+
+    if m.is_error_frame or m.is_remote_frame or not m.is_extended_id or m.is_fd:
+        return "UnknownFrameError"
+    t = TEMPLATE_IDS.get(m.arbitration_id & ~0x7F)
+    if t is None:
+        return "UnknownFrameError"
+    if m.dlc != 8 or len(m.data) != 8:
+        return "BadLengthError"
+    node = m.arbitration_id & 0x7F
+    if node not in NODES and not (t is MsgType.HEARTBEAT and node == CENTRAL_NODE_ID):
+        return "ForeignNodeError"
+    from_central = DIRECTION[t] is Direction.CENTRAL_TO_NODE or node == CENTRAL_NODE_ID
+    if role != "any" and from_central != (role == "node"):
+        return "WrongDirectionError"
+    return None
+
+
+def fuzz_frames(kind: str, n: int, seed: int) -> list[can.Message]:
+    """``random``: any ID (11 or 29 bits), DLC 0..8, any bytes, a few remote and error frames. ``flipped``: valid
+    frames of every type, both directions, each with 1 to 3 of its 100 bits flipped: 29 ID bits, the 4 DLC bits
+    (the data cut to the DLC, at most 8 bytes), the 64 data bits, and the extended, remote and error flags."""
+    rng = np.random.default_rng(seed)
+    frames = []
+    if kind == "random":
+        for k in range(n):
+            ext = bool(rng.integers(2))
+            aid = int(rng.integers(1 << 29)) if ext else int(rng.integers(1 << 11))
+            dlc = int(rng.integers(0, 9))
+            data = rng.integers(0, 256, dlc, dtype=np.uint8).tobytes()
+            rtr, err = k % 97 == 1, k % 89 == 2  # a few remote and error frames
+            frames.append(can.Message(arbitration_id=aid, is_extended_id=ext, dlc=dlc, data=data,
+                                      is_remote_frame=rtr, is_error_frame=err, check=False))  # fmt: skip
+        return frames
+    valid = []
+    for _ in range(400):
+        node = int(rng.choice(NODES))
+        R = rpy_to_rotmat(rng.uniform(-1.4, 1.4, 3))
+        valid += [
+            ANY.encode_setpoint(node, R, float(rng.uniform(0, TMAX[node])), int(rng.integers(16))),
+            ANY.encode_att_telem(node, R, float(rng.uniform(0, TMAX[node])), int(rng.integers(16))),
+            ANY.encode_rate_telem(node, rng.uniform(-30, 30, 3), int(rng.integers(4)), int(rng.integers(256))),
+            ANY.encode_arm(node, int(rng.integers(3)), int(rng.integers(256))),
+            ANY.encode_heartbeat(int(rng.choice([0, node])), int(rng.integers(2**24)), 0, int(rng.integers(5))),
+        ]
+    for _ in range(n):
+        m = valid[int(rng.integers(len(valid)))]
+        aid, dlc, data = m.arbitration_id, 8, bytearray(m.data)
+        ext, rtr, err = True, False, False
+        for pos in rng.choice(100, size=int(rng.integers(1, 4)), replace=False).tolist():
+            if pos < 29:
+                aid ^= 1 << pos
+            elif pos < 33:
+                dlc ^= 1 << (pos - 29)
+            elif pos < 97:
+                data[(pos - 33) // 8] ^= 1 << ((pos - 33) % 8)
+            elif pos == 97:
+                ext = not ext
+            elif pos == 98:
+                rtr = not rtr
+            else:
+                err = not err
+        frames.append(can.Message(arbitration_id=aid if ext else aid & 0x7FF, is_extended_id=ext, dlc=dlc,
+                                  data=bytes(data[: min(dlc, 8)]), is_remote_frame=rtr, is_error_frame=err,
+                                  check=False))  # fmt: skip
+    return frames
+
+
+@pytest.mark.parametrize("kind", ["random", "flipped"])
+def test_1e5_frames_into_the_bridges_receive_path_nothing_escapes_everything_is_counted(kind):
+    """Each frame goes to the TelemetryStore as the Notifier hands it over. Error frames are counted as bus errors,
+    every other frame is rejected with exactly the reason the check order gives (counted by reason, per class as
+    predicted) or reaches the value checks: then it is received or rejected out of range. The counts add up to
+    10^5 and nothing raises."""
+    from hardware_interface.bridge import TelemetryStore
+
+    frames = fuzz_frames(kind, 100_000, seed=31 if kind == "random" else 32)
+    store = TelemetryStore(Codec(ASM, role="central"), NODES)
+    want = dict.fromkeys(STRUCTURAL, 0)
+    error_frames = value_level = 0
+    for m in frames:
+        if m.is_error_frame:
+            error_frames += 1
+            continue
+        reason = expected_reason(m, "central")
+        if reason is None:
+            value_level += 1
+        else:
+            want[reason] += 1
+    for m in frames:
+        store.on_message_received(m)  # nothing may escape
+    got = store.rejects.by_reason
+    assert {r: got.get(r, 0) for r in STRUCTURAL} == want
+    assert set(got) <= {*STRUCTURAL, "OutOfRangeError"}
+    assert store.bus_errors.frames == error_frames
+    assert store.received + got.get("OutOfRangeError", 0) == value_level
+    assert store.bus_errors.frames + store.rejects.total + store.received == len(frames)
+    # this seed's numbers: (unknown, bad length, foreign node, wrong direction, error frames, received, out of range)
+    counts = (*want.values(), error_frames, store.received, got.get("OutOfRangeError", 0))
+    assert (
+        counts
+        == {
+            "random": (98876, 0, 0, 0, 1124, 0, 0),  # random IDs: hardly ever a Swarmlink one
+            "flipped": (40373, 5398, 7088, 22327, 2058, 20696, 2060),
+        }[kind]
+    )
+
+
+@pytest.mark.parametrize("kind", ["random", "flipped"])
+def test_1e5_frames_into_the_nodes_receive_path_nothing_escapes_everything_is_counted(kind):
+    """The same through a virtual bus into node 1's NodeEmulator drain (its own codec, role "node"). 8-byte
+    extended frames for another node are skipped unread (ignored); the rest are rejected with the predicted
+    reason, or reach the value checks and are then a setpoint for node 1 (received), another valid frame
+    (ignored) or out of range. The counts add up to 10^5."""
+    from hardware_interface.node import NodeEmulator
+
+    frames = fuzz_frames(kind, 100_000, seed=33 if kind == "random" else 34)
+    want = dict.fromkeys(STRUCTURAL, 0)
+    skipped = value_level = 0
+    for m in frames:
+        if m.is_extended_id and (m.arbitration_id & 0x7F) != 1 and m.dlc == 8:
+            skipped += 1
+            continue
+        reason = expected_reason(m, "node")
+        if reason is None:
+            value_level += 1
+        else:
+            want[reason] += 1
+    with virtual_pair() as (tx, rx):
+        node = NodeEmulator(ASM, 0, rx, Codec(ASM, role="node"))
+        for k in range(0, len(frames), 5000):
+            for m in frames[k : k + 5000]:
+                tx.send(m)
+            node._drain()
+    got = node.rejects.by_reason
+    assert {r: got.get(r, 0) for r in STRUCTURAL} == want
+    assert set(got) <= {*STRUCTURAL, "OutOfRangeError"}
+    assert node.received + node.ignored + got.get("OutOfRangeError", 0) == skipped + value_level
+    assert node.received + node.ignored + node.rejects.total == len(frames)
+    # this seed's numbers: (unknown, bad length, foreign node, wrong direction, skipped, received, ignored, out of
+    # range); no foreign node is rejected: a foreign node's 8-byte frame is skipped, a shorter one is a bad length
+    counts = (*want.values(), skipped, node.received, node.ignored, got.get("OutOfRangeError", 0))
+    assert (
+        counts
+        == {
+            "random": (94389, 0, 0, 0, 5611, 0, 5611, 0),
+            "flipped": (14513, 5616, 0, 7368, 66564, 2834, 66800, 2869),
+        }[kind]
+    )
