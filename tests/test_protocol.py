@@ -1417,3 +1417,34 @@ def test_1e5_frames_into_the_nodes_receive_path_nothing_escapes_everything_is_co
             "flipped": (14513, 5616, 0, 7368, 66564, 2834, 66800, 2869),
         }[kind]
     )
+
+
+# --------------------------------------------------------------------- docs/protocol.md says what the code does
+
+
+def test_the_protocol_document_shows_the_ids_frames_and_bus_loads_the_code_gives():
+    """docs/protocol.md's ID table (template IDs), its example frames (ID and bytes, row by row, against the codec's
+    encoding of the inputs each row describes) and its bus-load table (against ``swarmlink_load``)."""
+    from pathlib import Path
+
+    from hardware_interface.schedule import swarmlink_load
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+    for t in MsgType:
+        assert f"| {t.name} | {PRIORITY[t]} | {int(t)} |" in text and f"`0x{frame_id(t, 0):08X} \\| n`" in text, t
+    examples = re.findall(r"^\| [^|]+ \| `([0-9A-F]{8})` \| `((?:[0-9A-F]{2} ?){8})` \|$", text, flags=re.M)
+    R_north, roll = rpy_to_rotmat(np.array([0.0, 0.0, math.pi / 2])), rpy_to_rotmat(np.array([0.1, 0.0, math.pi / 2]))
+    frames = [
+        ANY.encode_setpoint(2, R_north, 20.0, 5),
+        ANY.encode_setpoint(2, roll, 20.0, 5),
+        ANY.encode_att_telem(2, R_north, 19.5, 6),
+        ANY.encode_rate_telem(2, np.array([0.5, -0.25, 1.0]), 0, 200),  # FLU; FRD 0.5, 0.25, -1.0
+        ANY.encode_arm(2, Mode.OFFBOARD, 7),
+        ANY.encode_heartbeat(1, 42, Health.OK, Mode.OFFBOARD),
+        ANY.encode_heartbeat(0, 42, Health.OK, Mode.OFFBOARD, unique_id=0x12345678),
+    ]
+    assert examples == [(f"{f.arbitration_id:08X}", bytes(f.data).hex(" ").upper()) for f in frames]
+    for rate in (256, 128):
+        row = next(ln for ln in text.splitlines() if ln.startswith(f"| {rate} Hz |"))
+        cells = [c.strip() for c in row.strip("|").split("|")][1:7]
+        assert cells == [f"{100 * swarmlink_load(n, float(rate)):.2f} %" for n in range(1, 7)], rate
