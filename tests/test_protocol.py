@@ -1207,20 +1207,21 @@ class _OneNodeTelemetry:
 
 
 def link_health_rows(k0: int, n_lost: int, periods: int) -> tuple[np.ndarray, dict]:
-    """The bridge alone (no Notifier) with that telemetry for ``periods`` updates: node 2's link_health at each
-    update k = 0 .. periods - 1, and the bridge's stats."""
+    """The bridge alone (no Notifier) with that telemetry for ``periods`` updates: node 2's link_health output
+    after each update k = 0 .. periods - 1 (sampled half a period later), and the bridge's stats."""
     from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.framework import DiagramBuilder, LeafSystem
     from pydrake.systems.primitives import ConstantVectorSource
 
     from hardware_interface.bridge import CanBridge
 
     rows: list[float] = []
 
-    class Bridge(CanBridge):
-        def _update(self, context, discrete_state) -> None:
-            super()._update(context, discrete_state)
-            rows.append(discrete_state.get_mutable_vector(self._xd).get_value()[11 + 10])  # node 2's health
+    class Probe(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self._u = self.DeclareVectorInputPort("link_health", ASM.n)
+            self.DeclarePeriodicPublishEvent(PERIOD, 0.5 * PERIOD, lambda ctx: rows.append(self._u.Eval(ctx)[1]))
 
     class _Null(can.BusABC):
         def __init__(self):
@@ -1233,12 +1234,13 @@ def link_health_rows(k0: int, n_lost: int, periods: int) -> tuple[np.ndarray, di
             return None, False
 
     b = DiagramBuilder()
-    br = b.AddSystem(Bridge(ASM, _Null(), period=PERIOD, notifier=False))
+    br = b.AddSystem(CanBridge(ASM, _Null(), period=PERIOD, notifier=False))
     b.Connect(b.AddSystem(ConstantVectorSource(np.tile([1.0, 0, 0, 0], 3))).get_output_port(),
               br.GetInputPort("attitude_command"))  # fmt: skip
     b.Connect(b.AddSystem(ConstantVectorSource(np.full(3, 20.0))).get_output_port(), br.GetInputPort("thrust_command"))
     b.AddSystem(_OneNodeTelemetry(br, k0, n_lost))
-    Simulator(b.Build()).AdvanceTo((periods - 0.5) * PERIOD)
+    b.Connect(br.GetOutputPort("link_health"), b.AddSystem(Probe()).get_input_port())
+    Simulator(b.Build()).AdvanceTo((periods - 0.25) * PERIOD)
     return np.array(rows), br.stats()
 
 
