@@ -150,7 +150,7 @@ def add_can_plant(
     bridge = builder.AddNamedSystem(
         "can_bridge", CanBridge(asm, bus, codec, period=period, telemetry_timeout=telemetry_timeout, clock=clock)
     )
-    closers = [bridge.close, bus.shutdown]
+    closers = [bus.shutdown, bridge.close]  # popped last first: the bridge drains the bus before it is shut
     if not sil:
         src = builder.AddNamedSystem("payload_state_source", state_source)
         return PlantPorts(
