@@ -1382,8 +1382,8 @@ def test_1e5_frames_into_the_bridges_receive_path_nothing_escapes_everything_is_
 def test_1e5_frames_into_the_nodes_receive_path_nothing_escapes_everything_is_counted(kind):
     """The same through a virtual bus into node 1's NodeEmulator drain (its own codec, role "node"). 8-byte
     extended frames for another node are skipped unread (ignored); the rest are rejected with the predicted
-    reason, or reach the value checks and are then a setpoint for node 1 (received), another valid frame
-    (ignored) or out of range. The counts add up to 10^5."""
+    reason, or reach the value checks and are then a setpoint or an ARM_MODE for node 1 (received), another
+    valid frame (ignored) or out of range. The counts add up to 10^5."""
     from hardware_interface.node import NodeEmulator
 
     frames = fuzz_frames(kind, 100_000, seed=33 if kind == "random" else 34)
@@ -1416,7 +1416,8 @@ def test_1e5_frames_into_the_nodes_receive_path_nothing_escapes_everything_is_co
         counts
         == {
             "random": (94389, 0, 0, 0, 5611, 0, 5611, 0),
-            "flipped": (14513, 5616, 0, 7368, 66564, 2834, 66800, 2869),
+            # 236 of the "received" are valid ARM_MODE frames for node 1, which the node now acts on
+            "flipped": (14513, 5616, 0, 7368, 66564, 3070, 66564, 2869),
         }[kind]
     )
 
