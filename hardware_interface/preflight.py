@@ -24,7 +24,9 @@ from .link import RejectCounter
 from .messages import AttTelem, Heartbeat, RateTelem
 
 HEARTBEAT_TIMEOUT = 3.0  # s: DroneCAN calls a node offline after 3 s without NodeStatus (DESIGN.md §7)
-TELEMETRY_TIMEOUT = 0.1  # s: the bridge's own link timeout
+# s: a node's telemetry must have arrived this recently. Looser than the bridge's 0.1 s link timeout in flight:
+# pre-arm asks whether a node's estimator runs, and the listening process may be descheduled for a moment
+TELEMETRY_TIMEOUT = 0.5
 
 
 @dataclass
