@@ -180,6 +180,8 @@ class CanBridge(LeafSystem):
         self.send_retries_failed = 0
         self.encode_rejects = RejectCounter()
         self.link_losses = 0
+        self._t_start: float | None = None  # s, the first update: a node never heard by start + timeout is lost
+        self._never_heard: set[int] = set(range(assembly.n))
         self._last_good = [(np.array([1.0, 0, 0, 0]), 0.0) for _ in range(n)]
         x0 = np.zeros(_PER_NODE * n)
         for i in range(n):
@@ -237,6 +239,8 @@ class CanBridge(LeafSystem):
     def _update(self, context, discrete_state) -> None:
         t = context.get_time()
         self.clock.t = t
+        if self._t_start is None:
+            self._t_start = t
         self._send_setpoints(context)
         x = context.get_discrete_state(self._xd).get_value().copy()
         for i, latest in enumerate(self.store.snapshot()):
@@ -251,6 +255,12 @@ class CanBridge(LeafSystem):
             ok = (t - s[9]) <= self.timeout
             if was_ok and not ok:
                 self.link_losses += 1
+            if i in self._never_heard:
+                if latest.att_seq > 0:
+                    self._never_heard.discard(i)
+                elif t - self._t_start > self.timeout:  # it never came up: that is a lost link too, counted once
+                    self._never_heard.discard(i)
+                    self.link_losses += 1
             s[10] = 1.0 if ok else 0.0
         discrete_state.get_mutable_vector(self._xd).SetFromVector(x)
 

@@ -90,6 +90,11 @@ def test_every_period_sends_one_setpoint_per_node_and_keeps_to_the_clock(hardwar
     per_period = np.diff([0, *sent_after])  # 3 setpoints, plus the 1 Hz heartbeat at 0 s and at 1 s
     assert per_period.tolist() == [4] + [3] * 254 + [4]
     assert _setpoints_on_the_bus(ava, listener) == 3 * 256
+    # no node ever answered: each counts as one lost link once the bridge's 0.1 s timeout from the start has passed
+    bridge = ava.plant.systems["bridge"]
+    assert bridge.stats()["link_losses"] == 3
+    health = bridge.GetOutputPort("link_health").Eval(bridge.GetMyContextFromRoot(sim.get_context()))
+    assert health.tolist() == [0.0, 0.0, 0.0]
 
 
 def test_a_100_ms_stall_is_skipped_not_replayed(hardware_loop):
