@@ -4,8 +4,9 @@ Every rotation the project computes goes through here: thin wrappers around
 ``pydrake.math`` (RotationMatrix, RollPitchYaw) for conversions, and a few
 numpy kernels for the simulation hot path (quaternion products and the hat/vee
 maps), where constructing pydrake objects per call would cost more than the math.
-The frame change to PX4's NED/FRD is not here: it happens only at the CAN wire, in
-``hardware_interface/codec.py``.
+The frame change to PX4's NED/FRD happens only at the hardware boundary (the CAN wire,
+``hardware_interface/codec.py``; the FMU's MAVLink link, ``hardware_interface/fmu/frames.py``); its two
+matrices, :data:`R_NED_ENU` and :data:`R_FRD_FLU`, are defined once, here.
 
 Conventions (``../shared/DESIGN.md`` §2): quaternions are (w, x, y, z) as in Drake;
 ``R_AB`` maps vectors expressed in B to vectors expressed in A; roll-pitch-yaw is
@@ -21,6 +22,11 @@ from typing import Any
 import numpy as np
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RollPitchYaw, RotationMatrix
+
+# ENU <-> NED swaps x and y and negates z; FLU <-> FRD negates y and z (DESIGN.md §2, as MAVROS). Each is
+# a rotation (det +1) and its own inverse: R_NED_ENU = R_ENU_NED, R_FRD_FLU = R_FLU_FRD.
+R_NED_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+R_FRD_FLU = np.diag([1.0, -1.0, -1.0])
 
 __all__ = [
     "hat",

@@ -27,6 +27,7 @@ import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
 
 from ava_drake.params import Assembly
+from ava_drake.rotations import R_FRD_FLU, R_NED_ENU
 
 from .errors import (
     BadLengthError,
@@ -73,24 +74,22 @@ Role = Literal["any", "central", "node"]
 
 # --------------------------------------------------------------------------- the hardware boundary (PX4 / CAN wire)
 
-# ENU -> NED swaps x and y and negates z; FLU -> FRD negates y and z (DESIGN.md §2, as MAVROS).
-_T_NED_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-_T_FRD_FLU = np.diag([1.0, -1.0, -1.0])
+# ENU -> NED swaps x and y and negates z; FLU -> FRD negates y and z: ava_drake.rotations.R_NED_ENU, R_FRD_FLU
 
 
 def enu_flu_to_ned_frd(R_ENU_FLU: np.ndarray) -> np.ndarray:
     """An attitude R (body FLU in world ENU) as PX4 sees it (body FRD in world NED)."""
-    return _T_NED_ENU @ R_ENU_FLU @ _T_FRD_FLU.T
+    return R_NED_ENU @ R_ENU_FLU @ R_FRD_FLU.T
 
 
 def ned_frd_to_enu_flu(R_NED_FRD: np.ndarray) -> np.ndarray:
     """The inverse of :func:`enu_flu_to_ned_frd`."""
-    return _T_NED_ENU.T @ R_NED_FRD @ _T_FRD_FLU
+    return R_NED_ENU.T @ R_NED_FRD @ R_FRD_FLU
 
 
 def flu_to_frd(v: np.ndarray) -> np.ndarray:
     """A body vector (e.g. the angular velocity) from FLU to FRD; the map is its own inverse."""
-    return _T_FRD_FLU @ v
+    return R_FRD_FLU @ v
 
 
 def rpy_ned_frd_to_enu_flu(rpy_NED_FRD: np.ndarray) -> np.ndarray:

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from ava_drake.rotations import cross3, quat_to_rotmat, rotmat_to_quat
+from ava_drake.rotations import R_FRD_FLU, R_NED_ENU, cross3, quat_to_rotmat, rotmat_to_quat
 from ava_drake.state import payload_state
 
 from .errors import BadQuaternionError, NonFiniteFieldError, UnsupportedFrameError
@@ -67,8 +67,7 @@ __all__ = [
     "com_to_fmu",
 ]
 
-R_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # = R_NED_ENU (a rotation, det +1)
-R_FRD_FLU = np.diag([1.0, -1.0, -1.0])  # = R_FLU_FRD
+R_ENU_NED = R_NED_ENU  # its own inverse (ava_drake.rotations defines both matrices once)
 
 # ODOMETRY pose frames that are NED earth-fixed: LOCAL_NED and the former MOCAP/VISION/ESTIM_NED (now "reserved")
 NED_WORLD_FRAMES = frozenset({mavlink2.MAV_FRAME_LOCAL_NED, 14, 16, 18})
