@@ -10,6 +10,10 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 import pytest  # noqa: E402
 
+from ava_drake.params import load_assembly
+from ava_drake.scenarios import load_scenario
+from diagrams import run_simulation
+
 REPO = Path(__file__).resolve().parents[1]
 ASSEMBLIES = REPO / "configs" / "assemblies"
 
@@ -17,9 +21,6 @@ ASSEMBLIES = REPO / "configs" / "assemblies"
 @functools.cache
 def cached_run(assembly: str, scenario: str, duration: float | None = None, controller: str = "tlc"):
     """One closed-loop run per (assembly, scenario, duration, controller) per test process."""
-    from ava_drake.params import load_assembly
-    from ava_drake.scenarios import load_scenario
-    from diagrams import run_simulation
 
     asm_spec = str(ASSEMBLIES / assembly) if assembly.endswith(".yaml") else assembly
     return run_simulation(load_assembly(asm_spec), load_scenario(scenario), controller, duration=duration)

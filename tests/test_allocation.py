@@ -7,11 +7,22 @@ import numpy as np
 import pytest
 from conftest import ASSEMBLIES
 
-from ava_drake.limits import thrust_polytope, tilt_from_normal
+from ava_drake.limits import control_margin, thrust_polytope, tilt_from_normal
 from ava_drake.metrics import tracking_errors
 from ava_drake.params import load_assembly
+from ava_drake.reliability import tolerated_failures
+from ava_drake.rotations import rotmat_to_quat, rpy_to_rotmat
 from ava_drake.scenarios import load_scenario
-from ava_drake.systems.allocator import BoundedAllocator
+from ava_drake.state import payload_state, sub_state
+from ava_drake.systems import PayloadDynamics
+from ava_drake.systems.allocator import (
+    BoundedAllocator,
+    PseudoInverseAllocator,
+    apply_held,
+    held_wrench,
+    thrust_vectors_to_setpoints,
+)
+from ava_drake.systems.faults import SafeModeReference
 from diagrams import ExitStatus, run_simulation
 
 ASM = load_assembly("prototype")
@@ -112,8 +123,6 @@ def test_control_margin_sees_what_rank_misses():
     within its limits once a corner is lost (its COM sits on the edge of the triangle left); the tetrahedron
     (tetra4, planning with a 15 % torque reserve) keeps a margin of 8.9 % of its weight in every direction after
     losing any one vehicle. Margins within the planned thrust limits (measured: 0.426 and 0.653 with all four)."""
-    from ava_drake.limits import control_margin
-    from ava_drake.reliability import tolerated_failures
 
     square = load_assembly(str(ASSEMBLIES / "quad4-ft.yaml"))
     tetra = load_assembly(str(ASSEMBLIES / "tetra4.yaml"))
@@ -245,9 +254,6 @@ def test_three_losing_one_cannot_hover_and_stops_with_a_reason():
 def test_the_plant_reports_tilt_and_joint_limit():
     """PayloadDynamics' joint_tilt / joint_at_limit ports: sub 1 tilted 60 deg about x (past the 55 deg cone),
     sub 2 30 deg about y, sub 3 level; the platform itself rolled 10 deg (tilts are from its normal)."""
-    from ava_drake.rotations import rotmat_to_quat, rpy_to_rotmat
-    from ava_drake.state import sub_state
-    from ava_drake.systems import PayloadDynamics
 
     R_WP = rpy_to_rotmat(np.radians([10.0, 0.0, 0.0]))
     x0 = np.zeros(13)
@@ -276,7 +282,6 @@ def test_heading_gives_the_desired_attitude_by_hand():
     projection onto the plane normal to z is x_ref − (cos h sin a) z = (cos h cos²a, sin h, −cos h sin a cos a),
     of norm √(cos²h cos²a + sin²h); y = z × x. With the platform turned by R_WP every vector of the construction
     is R_WP times its F1 value (rotations commute with projections and cross products): R_d = R_WP R_d(I)."""
-    from ava_drake.systems.allocator import thrust_vectors_to_setpoints
 
     a, h, T = 0.4, np.radians(30.0), 17.0
     c, s = np.cos(h), np.sin(h)
@@ -303,9 +308,6 @@ def test_heading_through_the_allocator_system():
     attitude is the yaw 0.5 rad + h_i: q = (cos((0.5 + h)/2), 0, 0, sin((0.5 + h)/2)) up to sign."""
     from dataclasses import replace
 
-    from ava_drake.rotations import rotmat_to_quat
-    from ava_drake.systems.allocator import PseudoInverseAllocator
-
     heads = np.radians([0.0, 120.0, -45.0])
     asm = replace(ASM, subs=tuple(replace(s, heading=h) for s, h in zip(ASM.subs, heads, strict=True)))
     alloc = PseudoInverseAllocator(asm)
@@ -329,7 +331,6 @@ def test_thrust_along_the_heading_direction_uses_the_turned_y_axis():
     x = y × z = (0, 0, −1). Just off it (the projection's norm 0.05, thrust axis leaning towards y_ref and up) the
     same branch gives x = y × z with y the normalised projection of y_ref, which differs from the normalised
     projection of x_ref (what the other branch would return) by a stated angle."""
-    from ava_drake.systems.allocator import thrust_vectors_to_setpoints
 
     h = np.radians(40.0)
     c, s = np.cos(h), np.sin(h)
@@ -349,7 +350,6 @@ def test_thrust_along_the_heading_direction_uses_the_turned_y_axis():
 
 def test_zero_thrust_points_along_the_platform_normal():
     """|Ȳ_i| below 1e-6 N has no direction: command the platform normal at the vehicle's heading, R_WP Rz(h)."""
-    from ava_drake.systems.allocator import thrust_vectors_to_setpoints
 
     R_WP = _rot([15.0, 5.0, -30.0])
     Y = np.array([[0.0, 0.0, 0.0], [5e-7, 0.0, 0.0], [2e-6, 0.0, 0.0]])  # the 3rd (2e-6 N) still has a direction
@@ -364,8 +364,6 @@ def test_safe_mode_reference_latches_and_descends():
     """SafeModeReference by its definition: pass-through while rank(N) = 6; on the first update with rank < 6 it
     latches the time t_e, the measured position p_e and heading ψ_e; then p_d = (x_e, y_e, max(0.3, z_e − 0.3 (t −
     t_e))), v_d = (0, 0, −0.3) until the floor (then 0), level at ψ_e, no acceleration or rate. Latched for good."""
-    from ava_drake.state import payload_state
-    from ava_drake.systems.faults import SafeModeReference
 
     safe = SafeModeReference(ASM)
     ctx = safe.CreateDefaultContext()
@@ -373,7 +371,6 @@ def test_safe_mode_reference_latches_and_descends():
     safe.GetInputPort("reference").FixValue(ctx, mission)
     safe.GetInputPort("sub_available").FixValue(ctx, np.ones(3))
     p_e, rpy_e = np.array([1.0, -2.0, 3.0]), np.array([0.1, -0.2, 0.7])
-    from ava_drake.rotations import rotmat_to_quat
 
     safe.GetInputPort("payload_state").FixValue(ctx, payload_state(p_e, rotmat_to_quat(_rot(np.degrees(rpy_e))),
                                                                     np.ones(3), np.ones(3)))  # fmt: skip
@@ -443,8 +440,6 @@ def _held_case():
     link and holds 10 N level in world (FailureMonitor reports it unavailable and holding)."""
     from dataclasses import replace
 
-    from ava_drake.rotations import rotmat_to_quat
-
     tetra = load_assembly(str(ASSEMBLIES / "tetra4.yaml"))
     heads = np.radians([0.0, 90.0, -30.0, 180.0])
     asm = replace(tetra, subs=tuple(replace(s, heading=h) for s, h in zip(tetra.subs, heads, strict=True)))
@@ -460,7 +455,6 @@ def test_link_lost_node_is_commanded_what_it_holds_and_the_rest_make_up_the_wren
     level at the payload's yaw plus its heading (0.3 rad + 90°); the others meet u − N_1 Y_1, so N Y = u in all
     (tetra4 keeps rank 6 without node 1). For N⁺ the others' share is the minimum-norm solution (numpy lstsq on
     the nine remaining columns)."""
-    from ava_drake.systems.allocator import BoundedAllocator, PseudoInverseAllocator
 
     asm, heads, R_WP, x, u = _held_case()
     alloc = PseudoInverseAllocator(asm) if kind == "pinv" else BoundedAllocator(asm)
@@ -509,7 +503,6 @@ def test_link_lost_node_is_commanded_what_it_holds_and_the_rest_make_up_the_wren
 def test_lost_node_without_hold_gets_nothing_and_setpoints_follow_the_inputs(kind: str):
     """A motor failure (unavailable, nothing held): T = 0 and Y = 0 for it, N Y = u for the rest. Changing
     the wrench or the attitude input changes the outputs (the memo keys on every input)."""
-    from ava_drake.systems.allocator import BoundedAllocator, PseudoInverseAllocator
 
     asm, heads, R_WP, x, u = _held_case()
     alloc = PseudoInverseAllocator(asm) if kind == "pinv" else BoundedAllocator(asm)
@@ -541,7 +534,6 @@ def test_lost_node_without_hold_gets_nothing_and_setpoints_follow_the_inputs(kin
 def test_held_wrench_by_hand():
     """held_wrench: nodes holding T_i level in world push R_WPᵀ e3 T_i in F1; the wrench is N Y =
     (Σ Y_i, Σ l_i × Y_i). Platform rolled by θ about x: R_WPᵀ e3 = (0, sin θ, cos θ)."""
-    from ava_drake.systems.allocator import held_wrench
 
     th = 0.3
     R_WP = _rot([np.degrees(th), 0.0, 0.0])
@@ -608,7 +600,6 @@ def test_bounded_hover_is_the_even_split_and_saturated_magnitudes_are_clipped_ex
 
 def test_pinv_cache_keeps_one_inverse_per_availability():
     """Two different losses on one allocator: each gets its own N⁺ (the cache is keyed on the mask)."""
-    from ava_drake.systems.allocator import PseudoInverseAllocator
 
     asm, _, _, x, u = _held_case()
     alloc = PseudoInverseAllocator(asm)
@@ -622,7 +613,6 @@ def test_pinv_cache_keeps_one_inverse_per_availability():
 def test_apply_held_overrides_only_the_holding_nodes():
     """apply_held, in place: a node holding any positive thrust (0.5 N here) gets T = held, Y = Y_held and the
     level setpoint at payload yaw + heading; the others are untouched."""
-    from ava_drake.systems.allocator import apply_held
 
     R_WP = _rot([0.0, 0.0, 40.0])
     T, q, Y = np.array([5.0, 6.0, 7.0]), np.tile([1.0, 0.0, 0.0, 0.0], (3, 1)), np.ones((3, 3))

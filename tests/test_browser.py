@@ -30,7 +30,17 @@ import subprocess
 import numpy as np
 import pytest
 
-from ava_drake.visualization import PLATFORM_RGBA, SUB_RGBA, THRUST_ARROW_LENGTH, THRUST_RGBA
+from ava_drake.params import load_assembly
+from ava_drake.scenarios import load_scenario
+from ava_drake.visualization import (
+    PLATFORM_RGBA,
+    SUB_RGBA,
+    THRUST_ARROW_LENGTH,
+    THRUST_RGBA,
+    record_to_html,
+    start_recording,
+)
+from diagrams import run_simulation
 
 WIDTH, HEIGHT = 800, 600  # px
 FOV_DEG = 75.0  # three.js PerspectiveCamera in Meshcat's viewer: vertical field of view
@@ -77,11 +87,6 @@ def rendered(tmp_path_factory):
         pytest.skip("chromium is not installed (Debian package 'chromium', /usr/bin/chromium); .ci/run installs it")
     import matplotlib.image
     from pydrake.geometry import Meshcat
-
-    from ava_drake.params import load_assembly
-    from ava_drake.scenarios import load_scenario
-    from ava_drake.visualization import record_to_html, start_recording
-    from diagrams import run_simulation
 
     out = tmp_path_factory.mktemp("browser")
     asm = load_assembly("prototype")

@@ -9,7 +9,11 @@ import pytest
 from ava_app.cli import main as ava_main
 from ava_drake.errors import AvaInputError
 from ava_drake.params import load_assembly
+from diagrams.can_plant import add_can_plant
+from hardware_interface.bridge import CanBridge
 from hardware_interface.can_timing import FD_LENGTHS, bus_load, fd_frame_bits, frame_bits, frame_time, max_nodes
+from hardware_interface.ids import CONTROL_RATE_HZ
+from hardware_interface.node import NodeEmulator
 from hardware_interface.schedule import swarmlink_load, swarmlink_max_nodes, swarmlink_messages
 
 
@@ -125,11 +129,6 @@ def test_busload_defaults_to_the_rate_the_bridge_sends_at(capsys):
     """256 Hz, the CanBridge's and the SIL plant's setpoint period 1/256 s (not the TLC's 128 Hz, which reported
     half the load): 3 x 3 x 256 + 4 = 2308 frames/s of 160 bits, 36.93 %; 4 nodes at most under 50 %."""
     import inspect
-
-    from diagrams.can_plant import add_can_plant
-    from hardware_interface.bridge import CanBridge
-    from hardware_interface.ids import CONTROL_RATE_HZ
-    from hardware_interface.node import NodeEmulator
 
     assert CONTROL_RATE_HZ == 256.0 and 1.0 / load_assembly("prototype").tlc.period == 128.0
     for f in (CanBridge, NodeEmulator, add_can_plant):

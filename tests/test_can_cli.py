@@ -17,6 +17,7 @@ from pydrake.math import RotationMatrix
 from ava_app.cli import main
 from ava_drake.params import load_assembly
 from diagrams import load_log
+from hardware_interface.bridge import CanBridge
 from hardware_interface.codec import Codec
 
 PERIOD = 1.0 / 256.0  # s, the SIL's setpoint and telemetry period
@@ -67,8 +68,6 @@ def sil_log(tmp_path_factory) -> tuple[int, str, dict, Path, list[tuple[int, byt
     sent, as (ID, data), in order."""
     import contextlib
     import io
-
-    from hardware_interface.bridge import CanBridge
 
     folder = tmp_path_factory.mktemp("sil")
     out, can_log = folder / "run.npz", folder / "run.log"

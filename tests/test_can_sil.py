@@ -14,14 +14,17 @@ from pydrake.math import RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from ava_app.sil import parse_faults, run_sil
+from ava_drake.errors import AvaInputError
 from ava_drake.metrics import tracking_errors
 from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
 from diagrams import ExitStatus
-from hardware_interface.bus import SimClock
+from hardware_interface.bridge import CanBridge, TelemetryStore
+from hardware_interface.bus import FaultSpec, FaultyBus, SimClock
 from hardware_interface.codec import Codec
 from hardware_interface.ids import Health, Mode, MsgType, central_unique_id, frame_id
 from hardware_interface.messages import Heartbeat, Setpoint
+from hardware_interface.node import NodeEmulator
 
 ASM = load_assembly("prototype")
 PERIOD = 1.0 / 256.0  # s, the bridge's setpoint period and the nodes' update period
@@ -98,7 +101,6 @@ def test_setpoint_outage_holds_then_fails_safe_at_the_right_times():
 def telemetry_loss():
     """The SIL on hover for 5 s with node 1's frames to the central cut over [2, 3) s, and link_health as the
     bridge computed it at every update: a spy on ``CanBridge._update`` (it records, changes nothing)."""
-    from hardware_interface.bridge import CanBridge
 
     rows: list[tuple[float, np.ndarray]] = []
     original = CanBridge._update
@@ -162,7 +164,6 @@ def test_duplicated_and_reordered_frames_are_counted_not_used():
 
 
 def test_fault_words_are_checked():
-    from ava_drake.errors import AvaInputError
 
     with pytest.raises(AvaInputError, match=r"fault 'drop' = 2.0: a probability must be in \[0, 1\]"):
         parse_faults(["drop=2"])
@@ -212,7 +213,6 @@ def _random_frames(n: int, seed: int, node_ids: list[int]) -> list[can.Message]:
 
 
 def test_bridge_receive_path_survives_1e5_random_frames():
-    from hardware_interface.bridge import TelemetryStore
 
     store = TelemetryStore(Codec(ASM), [1, 2, 3])
     frames = _random_frames(100_000, 1, [1, 2, 3])
@@ -225,7 +225,6 @@ def test_bridge_receive_path_survives_1e5_random_frames():
 
 
 def test_node_receive_path_survives_1e5_random_frames():
-    from hardware_interface.node import NodeEmulator
 
     ch = "test-node-fuzz"
     tx = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
@@ -359,8 +358,6 @@ def _run_bridge(
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
-
-    from hardware_interface.bridge import CanBridge
 
     b = DiagramBuilder()
     br = b.AddSystem(CanBridge(ASM, bus, period=PERIOD, notifier=False, clock=getattr(bus, "clock", None)))
@@ -545,7 +542,6 @@ def test_the_central_heartbeat_goes_out_at_1_hz_with_the_protocol_fields():
 def test_a_node_heartbeat_updates_its_state_and_uptime_going_backwards_is_a_restart():
     """Node 2 reports uptime 5 s then 6 s (no restart), then 3 s: one restart of node 2 only, and its counters
     start afresh: an ATT_TELEM with the counter last accepted (a repeat before the restart) is accepted after."""
-    from hardware_interface.bridge import TelemetryStore
 
     store = TelemetryStore(Codec(ASM, role="central"), [1, 2, 3])
     att = [DECODE.encode_att_telem(2, np.eye(3), 10.0, 7), DECODE.encode_att_telem(2, np.eye(3), 10.0, 7)]
@@ -570,7 +566,6 @@ def test_a_node_heartbeat_updates_its_state_and_uptime_going_backwards_is_a_rest
 
 
 def test_fault_injector_delays_and_cuts_by_simulation_time():
-    from hardware_interface.bus import FaultSpec, FaultyBus, SimClock
 
     ch = "test-faulty-unit"
     a = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)

@@ -24,6 +24,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from ava_app import cli
+from ava_app.cli import main
 from ava_drake.scenarios import builtin_scenarios
 from diagrams import load_log
 
@@ -45,7 +47,6 @@ def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
 @pytest.fixture
 def ava(monkeypatch, capsys, tmp_path) -> Callable[[list[str]], subprocess.CompletedProcess]:
     """``ava ARGS`` in this process, from ``tmp_path``: its exit code, stdout and stderr."""
-    from ava_app.cli import main
 
     monkeypatch.chdir(tmp_path)
 
@@ -408,7 +409,6 @@ def test_ctrl_c_during_a_run_is_one_line_exit_130(tmp_path):
 def test_ctrl_c_before_the_run_starts_is_one_line_exit_130(monkeypatch, capsys, when):
     """A Ctrl-C while the parser imports its modules: a KeyboardInterrupt, or (inside pydrake's import) an
     ImportError caused by one. Both end as one line and 130; any other ImportError still propagates."""
-    from ava_app import cli
 
     def interrupted() -> None:
         if when == "parsing":

@@ -14,9 +14,13 @@ import pytest
 from conftest import cached_run
 
 from ava_app.basin import trial
+from ava_drake.errors import SimulationDiverged
 from ava_drake.metrics import settling_time, tracking_errors
+from ava_drake.params import load_assembly
 from ava_drake.rotations import quat_to_rotmat
-from diagrams import ExitStatus
+from ava_drake.scenarios import load_scenario
+from ava_drake.systems import DisturbanceSource
+from diagrams import ExitStatus, raise_if_diverged, run_simulation
 
 pytestmark = pytest.mark.slow
 
@@ -158,7 +162,6 @@ def test_hover_wind_disturbances_act_on_the_plant():
     Measured means |f| 3.19 N, |τ| 0.426 N·m, |d_i| 1.58-1.61 rad/s²; maxima 4.47 N, 0.614 N·m, 2.22-2.63 rad/s².
     This replaces the former ``test_disturbance_respects_its_bounds`` here, which sampled the source alone
     (that check lives in tests/test_kernels.py)."""
-    from ava_drake.systems import DisturbanceSource
 
     r = cached_run("prototype", "hover-wind", 30.0)
     log, asm, spec = r.log, r.ava.plant_assembly, r.ava.scenario.disturbance
@@ -235,9 +238,6 @@ def test_logged_torque_is_the_one_applied_over_the_next_interval():
 
 
 def test_runs_are_reproducible_and_seeded():
-    from ava_drake.params import load_assembly
-    from ava_drake.scenarios import load_scenario
-    from diagrams import run_simulation
 
     asm = load_assembly("prototype")
     sc = load_scenario("hover-wind")
@@ -253,9 +253,6 @@ def test_runs_are_reproducible_and_seeded():
 
 def test_a_diverging_run_stops_with_a_reason_not_a_nan(tmp_path):
     """Inner-loop gain far beyond what the 128 Hz controller can hold: caught early, with the reason."""
-    from ava_drake.params import load_assembly
-    from ava_drake.scenarios import load_scenario
-    from diagrams import run_simulation
 
     asm = load_assembly({"base": "prototype", "tlc": {"omega_att_inner": 400.0}})
     r = run_simulation(asm, load_scenario("hover"), duration=10.0)
@@ -263,8 +260,6 @@ def test_a_diverging_run_stops_with_a_reason_not_a_nan(tmp_path):
     assert r.sim_time < 4.5  # s, measured 2.156 s (ANGULAR_RATE_RUNAWAY, |w_0| = 20.04 rad/s > 20 rad/s)
     assert "run stopped at t =" in r.message and r.status.value in r.message
     assert np.all(np.isfinite(r.log["p0"])) and np.all(np.isfinite(r.log["w0"]))
-    from ava_drake.errors import SimulationDiverged
-    from diagrams import raise_if_diverged
 
     with pytest.raises(SimulationDiverged, match=r"run stopped at t = \d+\.\d{3} s") as ei:
         raise_if_diverged(r)

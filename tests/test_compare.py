@@ -13,6 +13,8 @@ import io
 import numpy as np
 import pytest
 
+import ava_app.compare as compare_mod
+from ava_app.cli import main
 from ava_app.compare import seeded
 from ava_drake.plotting import tracking_errors
 from ava_drake.scenarios import load_scenario
@@ -57,9 +59,6 @@ def observed_inputs(ava, times: np.ndarray) -> dict[str, np.ndarray | None]:
 def compare_dir(tmp_path_factory):
     """``ava compare`` in this process (as ``ava_app.cli.main``), with a spy on each run: the scenario's seeds
     and what its disturbance source and sensor produced."""
-    import ava_app.compare as compare_mod
-    from ava_app.cli import main
-
     out = tmp_path_factory.mktemp("compare")
     calls: list[dict] = []
     real = compare_mod.run_simulation
@@ -186,7 +185,6 @@ def test_different_seeds_get_different_disturbance_and_noise(compare_dir):
 def test_bad_compare_input_is_one_line_exit_2(tmp_path, capsys):
     """Bad input ends as one line and exit 2 before any run (``ava_app.cli.main`` in this process: an exception
     escaping it fails the test, as a traceback would); nothing is written to ``--out``."""
-    from ava_app.cli import main
 
     for args, fragment in (
         (["--controllers", "tlc", "pid"], "--controllers: unknown 'pid'"),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ava_drake.errors import AvaInputError
 from ava_drake.metrics import tracking_errors
 from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
@@ -31,7 +32,6 @@ def test_the_sil_over_mavlink_flies_as_the_stand_in_within_float32():
 
 
 def test_an_unknown_fmu_option_is_refused():
-    from ava_drake.errors import AvaInputError
 
     with pytest.raises(AvaInputError, match=r"fmu 'serial': choose 'standin' or 'mavlink'"):
         run_simulation(load_assembly("prototype"), load_scenario("hover"), plant="can", duration=0.1,

@@ -18,7 +18,9 @@ from ava_drake.state import payload_state, sub_state
 from ava_drake.systems import DisturbanceSource
 from ava_drake.systems.disturbance import DisturbanceSpec
 from ava_drake.systems.plant import PayloadDynamics, SubAircraftAttitudeDynamics
+from ava_drake.systems.reference import ReferenceSource
 from ava_drake.systems.sensor import NoiseSpec, PayloadStateSensor
+from diagrams import build_diagram, run_simulation
 
 # --------------------------------------------------------------------------- disturbances
 
@@ -142,7 +144,6 @@ def test_plant_applies_each_disturbance_as_eqs_1_and_3_say():
 
 def test_hover_wind_diagram_feeds_each_disturbance_to_the_plant():
     """The built loop connects the source to the payload and to each sub-aircraft, each with its own signal."""
-    from diagrams import build_diagram
 
     sc = load_scenario("hover-wind")
     ava = build_diagram(load_assembly("prototype"), sc, record=False)
@@ -285,9 +286,6 @@ def test_sensor_without_noise_passes_the_state_and_noise_in_one_channel_stays_th
 )
 def test_monitor_stops_with_the_reason(envelope, status, fragment):
     """The per-step monitor (one evaluation of the plant's sub-aircraft input) names what left the envelope."""
-    from ava_drake.params import load_assembly
-    from ava_drake.scenarios import load_scenario
-    from diagrams import run_simulation
 
     sc = load_scenario({"base": "large-attitude-error", "name": "tight", "envelope": envelope})
     r = run_simulation(load_assembly("prototype"), sc, duration=1.0)
@@ -302,9 +300,6 @@ def test_monitor_stops_with_the_reason(envelope, status, fragment):
 def test_reference_port_equals_the_trajectory_at_every_time(name):
     """A setpoint is computed once and cached; a moving reference follows time."""
     from pydrake.systems.analysis import Simulator
-
-    from ava_drake.scenarios import load_scenario
-    from ava_drake.systems.reference import ReferenceSource
 
     traj = load_scenario(name).trajectory
     src = ReferenceSource(traj)

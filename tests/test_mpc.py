@@ -20,7 +20,7 @@ from ava_drake.scenarios import load_scenario
 from ava_drake.systems.allocator import PseudoInverseAllocator
 from diagrams import ExitStatus
 from mpc import MpcConfig, MpcController, MpcStepper, PayloadModel, load_mpc_config
-from mpc.config import MpcConfigError
+from mpc.config import DEFAULT, MpcConfigError
 
 ASM = load_assembly("prototype")
 
@@ -114,8 +114,6 @@ def test_bad_mpc_config_is_named():
 
 def _cfg() -> dict:
     import yaml
-
-    from mpc.config import DEFAULT
 
     return yaml.safe_load(DEFAULT.read_text())
 

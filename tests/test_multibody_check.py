@@ -55,6 +55,7 @@ from ava_drake.state import SUB_Q, SUB_W, P, Q, V, W, payload_state, sub_state
 from ava_drake.systems.joint_stops import JointStops, stop_couples
 from ava_drake.systems.plant import PayloadDynamics, SubAircraftAttitudeDynamics
 from diagrams.multibody_plant import add_assembly_multibody_plant
+from diagrams.run import DEFAULT_SIMULATOR_CONFIG as config
 
 ROOT = Path(__file__).parents[1]
 ASSEMBLY_SPECS = {
@@ -698,8 +699,6 @@ def test_comparison_detects_a_wrong_model(name: str, wrong: str) -> None:
 def test_default_integrator_settings_keep_the_plant_accurate(name: str) -> None:
     """The run loop's ``DEFAULT_SIMULATOR_CONFIG`` (Drake's SimulatorConfig, applied as ``ava sim`` applies it)."""
     from pydrake.systems.analysis import ApplySimulatorConfig
-
-    from diagrams.run import DEFAULT_SIMULATOR_CONFIG as config
 
     def configure(sim: Simulator) -> None:
         ApplySimulatorConfig(config, sim)

@@ -22,6 +22,7 @@ import pytest
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from ava_app.cli import main
 from ava_drake.errors import AvaInputError
 from ava_drake.params import Assembly, load_assembly
 from ava_drake.rotations import quat_to_rotmat, rotmat_to_quat, rpy_to_rotmat
@@ -365,7 +366,6 @@ def test_run_loops_envelope_checks_see_the_multibody_plant(envelope: dict, statu
 
 def test_ava_sim_plant_multibody_prints_the_reduced_plants_summary(monkeypatch, capsys, tmp_path) -> None:
     """``ava sim --plant multibody``: the same summary as ``--plant sim`` (hover, 2 s), the header naming the plant."""
-    from ava_app.cli import main
 
     monkeypatch.chdir(tmp_path)
     out = {}

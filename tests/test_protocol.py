@@ -15,10 +15,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ava_drake.errors import AvaError
 from ava_drake.params import load_assembly
 from ava_drake.rotations import rotation_angle, rotmat_to_rpy, rpy_to_rotmat
+from hardware_interface.bridge import CanBridge, TelemetryStore
+from hardware_interface.bus import FaultSpec, FaultyBus
 from hardware_interface.codec import (
     Codec,
+    _float,
     enu_flu_to_ned_frd,
     enu_flu_to_rpy_ned_frd,
     flu_to_frd,
@@ -34,9 +38,23 @@ from hardware_interface.errors import (
     UnknownFrameError,
     WrongDirectionError,
 )
-from hardware_interface.ids import CENTRAL_NODE_ID, DBC_PATH, PRIORITY, Health, Mode, MsgType, frame_id, split_frame_id
-from hardware_interface.link import CounterTracker, RejectCounter
+from hardware_interface.ids import (
+    CENTRAL_NODE_ID,
+    DBC_PATH,
+    DIRECTION,
+    PRIORITY,
+    Direction,
+    Health,
+    Mode,
+    MsgType,
+    central_rx_filters,
+    frame_id,
+    split_frame_id,
+)
+from hardware_interface.link import MAX_CLOCK_OFFSET_S, CounterTracker, RejectCounter, decode_error_frame, receive_age
 from hardware_interface.messages import ArmMode, AttTelem, Heartbeat, RateTelem, Setpoint
+from hardware_interface.node import NodeEmulator
+from hardware_interface.schedule import swarmlink_load
 
 ASM = load_assembly("prototype")
 NODES = [s.node_id for s in ASM.subs]
@@ -605,7 +623,6 @@ def test_reject_counter_counts_by_class_name():
 
 
 def test_protocol_errors_are_ava_errors_and_value_errors():
-    from ava_drake.errors import AvaError
 
     for cls in (UnknownFrameError, ForeignNodeError, BadLengthError, OutOfRangeError, WrongDirectionError):
         assert issubclass(cls, ProtocolError) and issubclass(cls, AvaError) and issubclass(cls, ValueError)
@@ -859,7 +876,6 @@ def test_value_errors_are_exact():
         with pytest.raises(OutOfRangeError, match=f"^{re.escape(message)}$"):
             call()
     assert np.allclose(ANY.decode(ANY.encode_rate_telem(1, ["1", "2", "3"], 0, 0)).w_B, [1, 2, 3], atol=1e-3)
-    from hardware_interface.codec import _float
 
     with pytest.raises(OutOfRangeError, match=r"^M: f = 5\.0 is outside \[0, 1\]$"):  # no unit, no reason
         _float("M", "f", 5, 0.0, 1.0)
@@ -954,7 +970,6 @@ def test_the_bridge_tracks_each_nodes_unique_id_and_counts_other_versions_and_ot
     """Node 1's heartbeat from its board (unique ID 0x53494C01, version 2), again, then from another board
     (0xDEADBEEF) with the uptime still going up: one identity change, counted as a restart (counters afresh: the
     ATT_TELEM counter last accepted is new again). Node 3 speaking version 1 twice: 2 mismatches, no change."""
-    from hardware_interface.bridge import TelemetryStore
 
     store = TelemetryStore(Codec(ASM, role="central"), NODES)
     att = ANY.encode_att_telem(1, np.eye(3), 10.0, 5)
@@ -987,7 +1002,6 @@ def error_frame(classes: int, data: list[int] | None = None) -> can.Message:
 
 
 def test_error_frames_decode_to_their_class_controller_status_and_state():
-    from hardware_interface.link import decode_error_frame
 
     bus_off = decode_error_frame(error_frame(0x040))
     assert (bus_off.classes, bus_off.state) == (("bus_off",), "bus-off")
@@ -1014,7 +1028,6 @@ def test_the_bridge_counts_error_frames_apart_from_rejected_frames_and_reports_t
     """Through the store (as the Notifier hands frames over): warning, error-passive with counters 128/0, bus-off,
     restarted, a bus error; and one data frame that is no Swarmlink message. The 5 error frames are bus errors, not
     rejects; the state ends error-active (restarted) after the worst, bus-off; the stats carry it all."""
-    from hardware_interface.bridge import CanBridge
 
     bus = can.Bus(interface="virtual", channel=f"test-err-{uuid.uuid4().hex}", receive_own_messages=False)
     try:
@@ -1050,8 +1063,6 @@ def test_the_bridge_filters_its_bus_to_its_nodes_frames():
     """It sets python-can filters for exactly its nodes' ATT_TELEM, RATE_TELEM and HEARTBEAT (3 x 3 exact 29-bit
     IDs; SocketCAN applies them in the kernel, the virtual bus in software). On a virtual bus: of a setpoint (its
     own kind of frame), node 9's telemetry, a standard frame and node 2's ATT_TELEM, only the last comes out."""
-    from hardware_interface.bridge import CanBridge
-    from hardware_interface.ids import central_rx_filters
 
     filters = central_rx_filters(NODES)
     assert len(filters) == 9 and all(f["can_mask"] == 0x1FFFFFFF and f["extended"] for f in filters)
@@ -1080,7 +1091,6 @@ def test_the_bridge_filters_its_bus_to_its_nodes_frames():
 
 
 def test_a_fault_injector_hands_the_filters_to_the_bus_it_wraps():
-    from hardware_interface.bus import FaultSpec, FaultyBus
 
     inner = can.Bus(interface="virtual", channel=f"test-ff-{uuid.uuid4().hex}", receive_own_messages=False)
     inner.set_filters([{"can_id": 1, "can_mask": 1, "extended": True}])
@@ -1097,7 +1107,6 @@ def test_a_fault_injector_hands_the_filters_to_the_bus_it_wraps():
 
 
 def test_receive_age_is_the_time_since_the_receive_timestamp_on_the_wall_clock():
-    from hardware_interface.link import MAX_CLOCK_OFFSET_S, receive_age
 
     now = lambda: 1_700_000_000.0  # noqa: E731
     assert receive_age(1_700_000_000.0 - 0.25, now) == pytest.approx(0.25, abs=1e-9)
@@ -1117,8 +1126,6 @@ def test_link_freshness_counts_from_when_a_frame_was_received_not_from_when_the_
 
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
-
-    from hardware_interface.bridge import CanBridge
 
     bus = can.Bus(interface="virtual", channel=f"test-age-{uuid.uuid4().hex}", receive_own_messages=False)
     try:
@@ -1213,8 +1220,6 @@ def link_health_rows(k0: int, n_lost: int, periods: int) -> tuple[np.ndarray, di
     from pydrake.systems.framework import DiagramBuilder, LeafSystem
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from hardware_interface.bridge import CanBridge
-
     rows: list[float] = []
 
     class Probe(LeafSystem):
@@ -1270,7 +1275,6 @@ STRUCTURAL = ("UnknownFrameError", "BadLengthError", "ForeignNodeError", "WrongD
 def expected_reason(m: can.Message, role: str) -> str | None:
     """What ``Codec.decode`` must say of frame ``m`` by its documented order of checks (frame kind, ID, length,
     node, direction), before it looks at the values: the error's class name, or None (the values decide)."""
-    from hardware_interface.ids import DIRECTION, Direction
 
     if m.is_error_frame or m.is_remote_frame or not m.is_extended_id or m.is_fd:
         return "UnknownFrameError"
@@ -1344,7 +1348,6 @@ def test_1e5_frames_into_the_bridges_receive_path_nothing_escapes_everything_is_
     every other frame is rejected with exactly the reason the check order gives (counted by reason, per class as
     predicted) or reaches the value checks: then it is received or rejected out of range. The counts add up to
     10^5 and nothing raises."""
-    from hardware_interface.bridge import TelemetryStore
 
     frames = fuzz_frames(kind, 100_000, seed=31 if kind == "random" else 32)
     store = TelemetryStore(Codec(ASM, role="central"), NODES)
@@ -1384,7 +1387,6 @@ def test_1e5_frames_into_the_nodes_receive_path_nothing_escapes_everything_is_co
     extended frames for another node are skipped unread (ignored); the rest are rejected with the predicted
     reason, or reach the value checks and are then a setpoint or an ARM_MODE for node 1 (received), another
     valid frame (ignored) or out of range. The counts add up to 10^5."""
-    from hardware_interface.node import NodeEmulator
 
     frames = fuzz_frames(kind, 100_000, seed=33 if kind == "random" else 34)
     want = dict.fromkeys(STRUCTURAL, 0)
@@ -1429,8 +1431,6 @@ def test_the_protocol_document_shows_the_ids_frames_and_bus_loads_the_code_gives
     """docs/protocol.md's ID table (template IDs), its example frames (ID and bytes, row by row, against the codec's
     encoding of the inputs each row describes) and its bus-load table (against ``swarmlink_load``)."""
     from pathlib import Path
-
-    from hardware_interface.schedule import swarmlink_load
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
     for t in MsgType:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 from conftest import ASSEMBLIES
 
+from ava_app.cli import main
 from ava_drake.params import load_assembly
 from ava_drake.plotting import plot_reliability
 from ava_drake.reliability import loss_probability, tolerated_failures
@@ -54,7 +55,6 @@ def test_reliability_plot(tmp_path):
 
 
 def test_ava_faults_reports_margins_and_reliability(capsys, tmp_path):
-    from ava_app.cli import main
 
     assert main(["faults", "--assembly", str(ASSEMBLIES / "tetra4.yaml"), "--plot", str(tmp_path / "r.png")]) == 0
     out = capsys.readouterr().out.splitlines()

@@ -44,6 +44,7 @@ from ava_drake.rotations import (
     vee,
 )
 from ava_drake.trajectories import SinusoidAxes, Trajectory
+from diagrams.bench import ring_assembly
 
 rng = np.random.default_rng(3)
 
@@ -528,7 +529,6 @@ def test_scalar_equations_of_motion_match_the_generic_ones():
 
 @pytest.mark.parametrize("n", [3, 7])
 def test_scalar_wrench_matches_eqs_4_5(n):
-    from diagrams.bench import ring_assembly
 
     asm = ring_assembly(n)
     R = quat_to_rotmat(_quats(1)[0])
