@@ -248,6 +248,10 @@ class CanLog:
         except (can.CanError, OSError, ImportError, ValueError) as e:
             raise AvaInputError(f"CAN log: cannot open {interface}:{channel} to listen on: {e}") from None
         self.writer = can.Logger(str(self.path))
+        # BLF and ASC number their channels: python-can reads a number off the end of a channel *name*, so a
+        # name ending in digits ("ava-sil-…5219") would become channel 5220, or overflow BLF's 16 bits. One bus
+        # is one channel here: let the writer use its own (channel 1)
+        self._numbered = self.path.suffix.lower() in (".blf", ".asc")
         self._listener = _LogListener(self)
         self.notifier: can.Notifier | None = can.Notifier(self.bus, [self._listener], timeout=0.01)
 
@@ -255,6 +259,8 @@ class CanLog:
         with self._lock:
             if self.direction is not None:
                 msg.is_rx = not self.direction(msg)
+            if self._numbered:
+                msg.channel = None
             self.writer.on_message_received(msg)
             self.frames += 1
             self.sent += not msg.is_rx
