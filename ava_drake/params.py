@@ -30,6 +30,7 @@ __all__ = [
     "SubAircraft",
     "Px4Gains",
     "TlcGains",
+    "LandingGear",
     "Assembly",
     "load_assembly",
     "builtin_assemblies",
@@ -70,6 +71,7 @@ class SubAircraft:
     # What the paper's reduction (Remark 1) leaves out; only plant="multibody" models them:
     joint_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, joint centre from the COM, body FLU
     joint_damping: float = 0.0  # N·m·s/rad, viscous friction of the ball joint (relative rotation)
+    unique_id: int | None = None  # the node's 32-bit Swarmlink unique ID (HEARTBEAT), if the file pins it
 
     @property
     def torque_scale(self) -> np.ndarray:
@@ -135,6 +137,26 @@ class TlcGains:
 
 
 @dataclass(frozen=True)
+class LandingGear:
+    """The platform's landing gear: point feet on the floor's penalty springs (``ava_drake.systems.ground``).
+
+    Each foot is a point of the platform; on the floor it feels a normal force ``k d − c ḋ`` (clamped >= 0, d the
+    penetration) and a regularised Coulomb friction of at most ``μ N`` against its sliding velocity. The feet are
+    rigid parts of the platform: their mass is in the payload's.
+    """
+
+    feet_P: np.ndarray  # m, [k, 3] foot points in F2, from the payload COM (as SubAircraft.h_P)
+    stiffness: float  # N/m, per foot
+    damping: float  # N·s/m, per foot
+    friction: float  # Coulomb coefficient μ (dimensionless)
+    slip_speed: float  # m/s, regularising velocity: below it friction grows linearly with the sliding speed
+
+    @property
+    def n_feet(self) -> int:
+        return len(self.feet_P)
+
+
+@dataclass(frozen=True)
 class Assembly:
     """A validated assembly and the derived quantities of eqs. (1)-(5)."""
 
@@ -147,6 +169,7 @@ class Assembly:
     tlc: TlcGains
     source: str = "<built>"
     fmu_position_P: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m, the FMU in F2, from the payload COM
+    landing_gear: LandingGear | None = None  # the platform's feet (payload.landing_gear); None: it has none
     # derived (filled by __post_init__)
     m_t: float = field(init=False)  # kg
     h_c: np.ndarray = field(init=False)  # m, AVA COM in F2
@@ -223,7 +246,10 @@ class Assembly:
         # parallel-axis: both parts about the new COM
         M0 = self.payload_inertia + self.payload_mass * _parallel(-c) + I_e + mass * _parallel(r - c)
         subs = tuple(replace(s, h_P=s.h_P - c) for s in self.subs)
-        return replace(self, payload_mass=m0, payload_inertia=M0, subs=subs, name=f"{self.name}+{mass:g}kg")
+        return replace(
+            self, payload_mass=m0, payload_inertia=M0, subs=subs, name=f"{self.name}+{mass:g}kg",
+            landing_gear=_shift_gear(self.landing_gear, c),
+        )  # fmt: skip
 
     def scaled(
         self, mass_scale: float = 1.0, inertia_scale: float = 1.0, com_offset_P: np.ndarray | None = None
@@ -236,6 +262,7 @@ class Assembly:
             payload_mass=self.payload_mass * mass_scale,
             payload_inertia=self.payload_inertia * inertia_scale,
             subs=subs,
+            landing_gear=_shift_gear(self.landing_gear, c),
         )
 
     def params_dict(self) -> dict[str, Any]:
@@ -262,6 +289,11 @@ class Assembly:
         }
 
 
+def _shift_gear(gear: LandingGear | None, c: np.ndarray) -> LandingGear | None:
+    """The gear with its feet re-expressed from a payload COM moved by c (m, F2)."""
+    return None if gear is None else replace(gear, feet_P=gear.feet_P - c)
+
+
 def _parallel(r: np.ndarray) -> np.ndarray:
     """Inertia of a unit point mass at r about the origin: |r|² I − r rᵀ."""
     return float(r @ r) * np.eye(3) - np.outer(r, r)
@@ -283,6 +315,8 @@ def _build(data: dict, source: str) -> Assembly:
     payload_mass = pl.number("mass", positive=True, unit="kg")
     payload_inertia = pl.inertia("inertia")
     fmu_position = pl.array("fmu_position", (3,), [0.0, 0.0, 0.0], unit="m, the FMU in the payload frame")
+    # read only when given, so that an unknown-key error's list of allowed keys reads as it did before the gear
+    gear = _landing_gear(pl) if pl.has("landing_gear") and pl.raw("landing_gear") is not None else None
     pl.finish()
 
     defaults = r.raw("sub_aircraft_defaults", {})
@@ -339,6 +373,16 @@ def _build(data: dict, source: str) -> Assembly:
         c_stop = s.number("joint_stop_damping", c_default, nonneg=True, unit="N m s/rad")
         joint_offset = s.array("joint_offset", (3,), [0.0, 0.0, 0.0], unit="m, joint from COM, body")
         joint_damping = s.number("joint_damping", 0.0, nonneg=True, unit="N m s/rad")
+        unique_id = s.raw("unique_id", None)
+        if unique_id is not None and (
+            isinstance(unique_id, bool) or not isinstance(unique_id, int) or not 0 <= unique_id <= 0xFFFFFFFF
+        ):
+            raise s.err(
+                "unique_id",
+                unique_id,
+                "must be the node's 32-bit unique ID as its HEARTBEAT reports it: an integer 0..0xFFFFFFFF "
+                "(HEARTBEAT bytes 0-3, little-endian; e.g. 0x53494C01), or leave it out",
+            )
         s.finish()
         subs.append(
             SubAircraft(
@@ -360,11 +404,18 @@ def _build(data: dict, source: str) -> Assembly:
                 reserve,
                 joint_offset,
                 joint_damping,
+                unique_id,
             )  # fmt: skip
         )
     ids = [s.node_id for s in subs]
     if len(set(ids)) != len(ids):
         raise AssemblyError(f"{source}: field 'sub_aircraft[*].node_id' = {ids}: node IDs must be unique")
+    uids = [s.unique_id for s in subs if s.unique_id is not None]
+    if len(set(uids)) != len(uids):
+        raise AssemblyError(
+            f"{source}: field 'sub_aircraft[*].unique_id' = {[f'0x{u:08X}' for u in uids]}: unique IDs must differ "
+            "(one board per sub-aircraft; a unique_id in sub_aircraft_defaults gives every sub the same one)"
+        )
     names = [s.name for s in subs]
     if len(set(names)) != len(names):
         raise AssemblyError(f"{source}: field 'sub_aircraft[*].name' = {names}: names must be unique")
@@ -419,7 +470,7 @@ def _build(data: dict, source: str) -> Assembly:
     t.finish()
     r.finish()
 
-    asm = Assembly(name, gravity, payload_mass, payload_inertia, tuple(subs), px4, tlc, source, fmu_position)
+    asm = Assembly(name, gravity, payload_mass, payload_inertia, tuple(subs), px4, tlc, source, fmu_position, gear)
     rank = int(np.linalg.matrix_rank(asm.N, tol=1e-9 * max(1.0, float(np.abs(asm.N).max()))))
     if rank < 6:
         raise AssemblyError(
@@ -428,6 +479,37 @@ def _build(data: dict, source: str) -> Assembly:
         )
     _require_hover_margin(asm, source)
     return asm
+
+
+def _landing_gear(pl: Reader) -> LandingGear:
+    """``payload.landing_gear``: feet (m, F2 from the payload COM), stiffness (N/m) and damping (N s/m) per foot,
+    friction coefficient, slip speed (m/s). ``landing_gear: null`` removes an inherited gear."""
+    g = pl.child("landing_gear")
+    feet_raw = g.raw("feet")
+    try:
+        feet = np.array(feet_raw, dtype=float)
+    except (ValueError, TypeError):
+        raise g.err("feet", feet_raw, "must be a list of [x, y, z] foot points (m, payload frame)") from None
+    if feet.ndim != 2 or feet.shape[1] != 3 or len(feet) < 3:
+        raise g.err(
+            "feet", feet_raw, "must be a list of at least 3 [x, y, z] foot points (m, payload frame, from the "
+            "payload COM): fewer cannot hold the platform up",
+        )  # fmt: skip
+    if not np.all(np.isfinite(feet)):
+        raise g.err("feet", feet_raw, "must be finite (NaN and inf are not allowed)")
+    xy = feet[:, 0:2] - feet[:, 0:2].mean(axis=0)
+    if np.linalg.matrix_rank(xy, tol=1e-6) < 2:
+        raise g.err("feet", feet_raw, "the feet are collinear seen from above: the platform would tip over; "
+                    "spread them around the COM")  # fmt: skip
+    gear = LandingGear(
+        feet_P=feet,
+        stiffness=g.number("stiffness", positive=True, unit="N/m per foot"),
+        damping=g.number("damping", nonneg=True, unit="N s/m per foot"),
+        friction=g.number("friction", nonneg=True, unit="Coulomb coefficient"),
+        slip_speed=g.number("slip_speed", positive=True, unit="m/s"),
+    )
+    g.finish()
+    return gear
 
 
 def _airmode(a: Reader) -> int:

@@ -21,7 +21,7 @@ from .rotations import rotmat_to_quat, rpy_to_rotmat
 from .state import payload_state
 from .systems.disturbance import DisturbanceSpec
 from .systems.sensor import NoiseSpec
-from .trajectories import SinusoidAxes, Trajectory
+from .trajectories import MAX_LANDING_SPEED, FlightPlan, SinusoidAxes, Trajectory
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
@@ -55,6 +55,10 @@ class Envelope:
     # above PX4's MPC_LAND_SPEED (0.7 m/s, its default landing descent) so that a PX4-style landing
     # counts as one; a landing gear of this class is not rated in the paper.
     max_landing_speed: float = 1.0
+    # The floor pushes on the assembly's landing gear (ava_drake.systems.ground.GroundContact): the run no longer
+    # ends at the floor; each touchdown is recorded (summary "touchdowns") and one faster than max_landing_speed
+    # is a crash. Needs an assembly with payload.landing_gear (refused otherwise, when the plant is built).
+    ground_contact: bool = False
 
 
 @dataclass(frozen=True)
@@ -62,7 +66,7 @@ class Scenario:
     name: str
     description: str
     duration: float  # s
-    trajectory: Trajectory
+    trajectory: Trajectory | FlightPlan
     initial_position: np.ndarray  # m, AVA COM, world
     initial_rpy: np.ndarray  # rad, payload attitude
     initial_velocity: np.ndarray  # m/s
@@ -121,6 +125,67 @@ def _axes(r: Reader, key: str, scale: float) -> SinusoidAxes:
     return SinusoidAxes(center, amp, omega, phase)
 
 
+def _flag(r: Reader, key: str, default: bool) -> bool:
+    v = r.raw(key, default)
+    if not isinstance(v, bool):
+        raise r.err(key, v, "must be true or false")
+    return v
+
+
+def _sinusoid_reference(ref: Reader, source: str) -> Trajectory:
+    """A reference section's sinusoids (``position``, ``attitude_rpy_deg``, ``ramp_time``)."""
+    pos = _axes(ref, "position", 1.0)
+    att = _axes(ref, "attitude_rpy_deg", math.pi / 180)
+    ramp = ref.number("ramp_time", 0.0, nonneg=True, unit="s")
+    if abs(att.center[1]) + abs(att.amplitude[1]) >= np.radians(89.0):
+        raise ScenarioError(
+            f"{source}: field '{ref._name('attitude_rpy_deg')}': the pitch reference must stay within +-89 deg"
+        )
+    return Trajectory(pos, att, ramp)
+
+
+def _flight_plan(ref: Reader, source: str) -> FlightPlan:
+    """``reference.flight_plan`` (:class:`~ava_drake.trajectories.FlightPlan`): ``inner`` is a built-in scenario's
+    name (or a scenario file) whose reference is tracked, or a reference mapping of its own."""
+    extra = sorted(set(ref.data) - {"flight_plan"})
+    if extra:
+        raise ref.err(extra[0], ref.data[extra[0]], "a reference with a flight_plan takes nothing else; put the "
+                      "tracked motion in flight_plan.inner")  # fmt: skip
+    fp = ref.child("flight_plan")
+    inner_spec = fp.raw("inner")
+    if isinstance(inner_spec, dict):
+        ir = fp.child("inner")
+        inner = _sinusoid_reference(ir, source)
+        ir.finish()
+    elif isinstance(inner_spec, str):
+        inner_sc = load_scenario(inner_spec)
+        if not isinstance(inner_sc.trajectory, Trajectory):
+            raise fp.err("inner", inner_spec, "names a scenario whose reference is itself a flight plan; name one "
+                         "with a plain reference (e.g. independent-6d)")  # fmt: skip
+        inner = inner_sc.trajectory
+    else:
+        raise fp.err("inner", inner_spec, "must name a scenario (e.g. independent-6d) or be a reference mapping "
+                     "(position, attitude_rpy_deg, ramp_time)")  # fmt: skip
+    rest = fp.array("rest_position", (3,), unit="m, the AVA COM at rest on its gear, world")
+    kw = {
+        "rest_yaw": math.radians(fp.number("rest_yaw_deg", 0.0, unit="deg")),
+        "wait_time": fp.number("wait_time", 2.0, nonneg=True, unit="s"),
+        "climb_time": fp.number("climb_time", 4.0, positive=True, unit="s"),
+        "track_time": fp.number("track_time", positive=True, unit="s"),
+        "return_time": fp.number("return_time", 5.0, positive=True, unit="s"),
+        "hover_height": fp.number("hover_height", unit="m, world z of the hover point above the landing spot"),
+        "landing_speed": fp.number("landing_speed", MAX_LANDING_SPEED, positive=True, unit="m/s"),
+        "descent_blend_time": fp.number("descent_blend_time", 1.0, nonneg=True, unit="s"),
+    }
+    landing_xy = fp.array("landing_xy", (2,), rest[0:2].tolist(), unit="m, world")
+    if kw["landing_speed"] > MAX_LANDING_SPEED:
+        raise fp.err("landing_speed", kw["landing_speed"], f"must be at most {MAX_LANDING_SPEED:g} m/s")
+    if kw["hover_height"] <= rest[2]:
+        raise fp.err("hover_height", kw["hover_height"], f"must be above rest_position's height {rest[2]:g} m")
+    fp.finish()
+    return FlightPlan(inner, rest, landing_xy=landing_xy, **kw)
+
+
 def _seed(r: Reader) -> int:
     v = r.number("seed", 0, nonneg=True)
     if v != int(v):
@@ -137,19 +202,17 @@ def load_scenario(spec: str | Path | dict = "hover") -> Scenario:
     duration = r.number("duration", positive=True, unit="s")
 
     ref = r.child("reference")
-    pos = _axes(ref, "position", 1.0)
-    att = _axes(ref, "attitude_rpy_deg", math.pi / 180)
-    ramp = ref.number("ramp_time", 0.0, nonneg=True, unit="s")
+    traj: Trajectory | FlightPlan
+    if ref.has("flight_plan"):
+        traj = _flight_plan(ref, source)
+    else:
+        traj = _sinusoid_reference(ref, source)
     ref.finish()
-    traj = Trajectory(pos, att, ramp)
-    if abs(att.center[1]) + abs(att.amplitude[1]) >= np.radians(89.0):
-        raise ScenarioError(
-            f"{source}: field 'reference.attitude_rpy_deg': the pitch reference must stay within +-89 deg"
-        )
+    start = traj.flat(0.0)
 
     ini = r.child("initial", {})
-    p0 = ini.array("position", (3,), traj.eval(0.0)[0:3].tolist(), unit="m")
-    rpy0 = np.radians(ini.array("rpy_deg", (3,), np.degrees(att.center).tolist(), unit="deg"))
+    p0 = ini.array("position", (3,), start[0].tolist(), unit="m")
+    rpy0 = np.radians(ini.array("rpy_deg", (3,), np.degrees(start[3]).tolist(), unit="deg"))
     v0 = ini.array("velocity", (3,), [0, 0, 0], unit="m/s")
     w0 = ini.array("angular_velocity", (3,), [0, 0, 0], unit="rad/s")
     ini.finish()
@@ -211,9 +274,12 @@ def load_scenario(spec: str | Path | dict = "hover") -> Scenario:
         max_sub_rate=e.number("max_sub_rate", 60.0, positive=True, unit="rad/s"),
         ground_height=e.number("ground_height", 0.0, unit="m"),
         max_landing_speed=e.number("max_landing_speed", 1.0, nonneg=True, unit="m/s"),
+        ground_contact=_flag(e, "ground_contact", False),
     )
     e.finish()
-    if p0[2] <= env.ground_height:
+    # with ground contact the feet, not the COM, must start on or above the floor: the plant checks them
+    # (diagrams.plants.check_feet_above_floor), for it knows the assembly's gear
+    if not env.ground_contact and p0[2] <= env.ground_height:
         raise ScenarioError(
             f"{source}: field 'initial.position' = {p0.tolist()}: the AVA starts at or below the floor "
             f"(envelope.ground_height = {env.ground_height:g} m); start above it or lower the floor"

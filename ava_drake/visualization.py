@@ -10,8 +10,20 @@ The colours are saturated and distinct so that a screenshot can be searched by p
 :data:`PLATFORM_RGBA` (blue), :data:`SUB_RGBA` (one per quadrotor, by index, cycling when
 ``n`` exceeds the palette), :data:`THRUST_RGBA` (red) and :data:`GHOST_RGBA` (translucent grey).
 
-The pose helpers :func:`platform_pose`, :func:`sub_aircraft_poses` and
-:func:`reference_platform_pose` are what the system draws with; they are pure functions.
+The pose helpers :func:`platform_pose`, :func:`sub_aircraft_poses`,
+:func:`reference_platform_pose` and :func:`setpoint_poses` are what the system draws with, and
+:func:`camera_pose` and :func:`follow_target` are how it points the camera; they are pure functions.
+
+**The camera.** At initialization the camera looks at the AVA COM from a three-quarter view:
+:data:`CAMERA_ELEVATION` (30°) above the horizon, from the azimuth :data:`CAMERA_AZIMUTH` (-135°:
+behind the assembly's -x/-y quadrant), at the distance at which the assembly's bounding sphere
+(:func:`assembly_radius`) spans :data:`CAMERA_FILL` (half) of Meshcat's 75° vertical field of view.
+While the simulation runs, the camera target follows the AVA COM through a first-order lag
+(:func:`follow_target`, time constant :data:`FOLLOW_TIME_CONSTANT`, 0.5 s) and the camera keeps its
+offset (``Meshcat.SetCameraPose`` at each publish). That is live only: Meshcat's orbit target takes
+no ``time_in_recording`` and its viewer re-aims the camera at that target on every render (so
+animating the camera rig ``/Cameras/default`` would move the camera but keep it turned to the
+initial target), hence a recording replays with the last camera pose, framed on the final target.
 """
 
 from __future__ import annotations
@@ -50,6 +62,19 @@ __all__ = [
     "sub_aircraft_poses",
     "reference_platform_pose",
     "thrust_scales",
+    "setpoint_poses",
+    "assembly_radius",
+    "camera_pose",
+    "follow_target",
+    "CAMERA_ELEVATION",
+    "CAMERA_AZIMUTH",
+    "CAMERA_FOV",
+    "CAMERA_FILL",
+    "CAMERA_PATH",
+    "FOLLOW_TIME_CONSTANT",
+    "SETPOINT_ALPHA",
+    "SETPOINT_AXIS_LENGTH",
+    "GROUND_RGBA",
     "MeshcatAssemblyVisualizer",
     "start_recording",
     "record_to_html",
@@ -78,6 +103,15 @@ THRUST_RGBA = Rgba(0.9, 0.0, 0.0, 1.0)
 GHOST_RGBA = Rgba(0.6, 0.6, 0.6, 0.3)
 """The reference ("ghost") platform: translucent grey."""
 
+GROUND_RGBA = Rgba(0.55, 0.55, 0.5, 0.4)
+"""The ground plane (``ground_height``): translucent, unsaturated grey."""
+
+SETPOINT_ALPHA = 0.35
+"""Opacity of each quadrotor's commanded-attitude ghost (drawn in the quadrotor's own colour)."""
+
+SETPOINT_AXIS_LENGTH = 0.6
+"""m: the commanded thrust axis (+z of q_WB_d) drawn from each quadrotor's joint centre."""
+
 THRUST_ARROW_LENGTH = 1.0
 """m: a thrust arrow's length at ``thrust_max`` (it scales linearly with T_i / thrust_max)."""
 
@@ -94,6 +128,30 @@ _QUAD_BODY = (0.14, 0.09, 0.05)  # longer along body x (forward)
 _SHAFT_RADIUS = 0.012
 _HEAD_HEIGHT, _HEAD_RADIUS = 0.06, 0.03
 _MIN_SCALE = 1e-3  # a zero scale makes a singular matrix in three.js
+_GHOST_GROW = 1.15  # the setpoint ghost's arms are this much larger than the quadrotor's (no z-fighting)
+_GROUND_SIDE, _GROUND_THICKNESS = 20.0, 0.01
+
+# --------------------------------------------------------------------------- the camera
+
+CAMERA_PATH = "/Cameras/default"
+"""Meshcat's camera rig (its child ``rotated/<object>`` is the three.js camera; ``SetCameraPose`` sets both)."""
+
+CAMERA_ELEVATION = math.radians(30.0)
+"""rad above the horizon: high enough to see the platform's plane and the tilt of each quadrotor."""
+
+CAMERA_AZIMUTH = math.radians(-135.0)
+"""rad, from world +x about +z, of the camera seen from the target: the -x/-y diagonal (a chase view)."""
+
+CAMERA_FOV = math.radians(75.0)
+"""rad: the vertical field of view of Meshcat's perspective camera (three.js, Meshcat's default)."""
+
+CAMERA_FILL = 0.5
+"""Fraction of the vertical field of view the assembly's bounding sphere spans at the initial distance."""
+
+FOLLOW_TIME_CONSTANT = 0.5
+"""s: the camera target's first-order lag behind the AVA COM. Far slower than the 32 Hz publishing and the
+position-estimate noise, so the view does not shake; fast against the trajectories (a 1 m/s flight lags
+0.5 m, the assembly stays in view)."""
 
 
 def sub_rgba(i: int) -> Rgba:
@@ -137,6 +195,57 @@ def reference_platform_pose(assembly: Assembly, reference: np.ndarray) -> RigidT
     return RigidTransform(R_WD, r[REF_P] - R_WD.multiply(assembly.h_c))
 
 
+def setpoint_poses(
+    assembly: Assembly, payload_state: np.ndarray, attitude_setpoint: np.ndarray
+) -> list[RigidTransform]:
+    """The commanded pose of each quadrotor: at its joint centre (as :func:`sub_aircraft_poses`), attitude q_WB_d.
+
+    ``attitude_setpoint`` is the 4n vector of commanded attitudes (w, x, y, z per quadrotor; world ENU,
+    body FLU), the layout of the CAN bridge's ``attitude_command`` input; each is normalised.
+    """
+    x = np.asarray(payload_state, dtype=float)
+    q_d = np.asarray(attitude_setpoint, dtype=float).reshape(assembly.n, 4)
+    p_joints = x[P] + (_rotation(x[Q]).matrix() @ assembly.l_P.T).T
+    return [RigidTransform(_rotation(q_d[i] / np.linalg.norm(q_d[i])), p_joints[i]) for i in range(assembly.n)]
+
+
+def assembly_radius(assembly: Assembly) -> float:
+    """m: the radius about the AVA COM of a sphere holding every joint centre and its quadrotor's rotors.
+
+    ``max_i |h_i - h_c| + 0.225`` (half of the F450's 0.45 m diagonal; a quadrotor turns about its joint)."""
+    return float(np.max(np.linalg.norm(assembly.l_P, axis=1)) + 0.5 * _QUAD_DIAGONAL)
+
+
+def camera_pose(
+    assembly: Assembly,
+    p_target: np.ndarray,
+    elevation: float = CAMERA_ELEVATION,
+    azimuth: float = CAMERA_AZIMUTH,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(p_WCam, p_WT), m, world ENU: where the visualizer puts the camera to look at ``p_target``.
+
+    The camera sits ``d = assembly_radius / sin(CAMERA_FILL * CAMERA_FOV / 2)`` from the target (so the
+    bounding sphere spans ``CAMERA_FILL`` of the vertical field of view) along the unit vector
+    ``(cos(el) cos(az), cos(el) sin(az), sin(el))``; these are the arguments of ``Meshcat.SetCameraPose``.
+    """
+    target = np.asarray(p_target, dtype=float).copy()
+    d = assembly_radius(assembly) / math.sin(0.5 * CAMERA_FILL * CAMERA_FOV)
+    u = np.array(
+        [math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), math.sin(elevation)]
+    )
+    return target + d * u, target
+
+
+def follow_target(target: np.ndarray, p: np.ndarray, period: float, time_constant: float) -> np.ndarray:
+    """One publish step of the camera target's first-order lag behind ``p`` (m), exact for ``p`` held over the step.
+
+    ``target + (1 - exp(-period / time_constant)) (p - target)``; a ``time_constant`` of 0 jumps to ``p``.
+    """
+    target = np.asarray(target, dtype=float)
+    a = 1.0 if time_constant <= 0.0 else -math.expm1(-period / time_constant)
+    return target + a * (np.asarray(p, dtype=float) - target)
+
+
 def thrust_scales(assembly: Assembly, thrust: np.ndarray) -> np.ndarray:
     """T_i / thrust_max_i, clipped to [1e-3, 2] (the arrows' z scale; 1 means ``THRUST_ARROW_LENGTH``)."""
     return _scales(np.asarray(thrust, dtype=float), assembly.thrust_max)
@@ -154,7 +263,7 @@ def _safe_name(name: str) -> str:
 
 
 class MeshcatAssemblyVisualizer(LeafSystem):
-    """Draws an AVA in Meshcat: platform, quadrotors, thrust arrows and (optionally) the reference.
+    """Draws an AVA in Meshcat: platform, quadrotors, thrust arrows, (optionally) the reference and setpoints.
 
     .. pydrake_system::
 
@@ -164,50 +273,97 @@ class MeshcatAssemblyVisualizer(LeafSystem):
         - sub_states
         - thrust
         - reference (optional)
+        - attitude_setpoint (optional)
 
     Input ports:
       - ``payload_state`` (13): the AVA COM position (m, world ENU), payload attitude q_WP
-        (w, x, y, z), velocities (unused); layout in ``ava_drake.state``. Required.
+        (w, x, y, z), velocities (unused); layout in ``ava_drake.state``. On hardware
+        (``plant="can"``, ``sil=False``) this is the FMU's estimate. Required.
       - ``sub_states`` (7n): each quadrotor's ``sub_state``; only q_WB (body FLU, thrust
-        along +z, world) is read. Required.
+        along +z, world) is read. On hardware: the attitudes the nodes report over CAN. Required.
       - ``thrust`` (n): T_i, N; each arrow is ``THRUST_ARROW_LENGTH`` m long at the
         quadrotor's ``thrust_max``. Required.
       - ``reference`` (19): the desired payload motion; only p_d (m, world; the desired AVA
         COM) and q_WD are read. Optional: when connected, a translucent grey "ghost"
         platform shows the reference pose; when not, the ghost is hidden.
+      - ``attitude_setpoint`` (4n): each quadrotor's commanded attitude q_WB_d (w, x, y, z;
+        world ENU, body FLU; normalised here), the layout of the CAN bridge's ``attitude_command``.
+        Optional: when connected, each quadrotor gets a translucent ghost in its own colour
+        (:data:`SETPOINT_ALPHA`) with its commanded thrust axis (:data:`SETPOINT_AXIS_LENGTH` m
+        along +z of q_WB_d), at its joint centre (:func:`setpoint_poses`), so the reported and the
+        commanded attitude are seen side by side; when not, the ghosts are hidden.
 
     Output ports: none.
 
-    Events: a publish at initialization (which first deletes ``/<prefix>`` and creates the
-    geometry, once per simulation), a periodic publish every ``period`` s and a forced
-    publish (``ForcedPublish``; it draws on the geometry of the last initialization). Each publish
-    sets transforms and properties with ``time_in_recording = t`` (see
-    :func:`start_recording`). A non-finite payload or quadrotor state is skipped (the last
-    drawn pose stays) so that a diverging run still records up to its end.
+    State: discrete, 6: the camera target (m, world; the AVA COM through the first-order lag
+    :func:`follow_target`) and the initial target. Updated at initialization (both set to the
+    AVA COM) and every ``period`` s (the publish at t_k runs first and draws the step the update
+    at t_k stores, so the drawn target at t_k is ``follow_target`` with the AVA COM at t_k); held
+    while the payload state is non-finite, and when ``follow`` is False.
+
+    Events: a publish at initialization (which first deletes ``/<prefix>``, creates the
+    geometry once per simulation and, with ``camera``, sets the initial camera by
+    ``Meshcat.SetCameraPose(*camera_pose(assembly, p_WC(0)))``), a periodic publish every
+    ``period`` s and a forced publish (``ForcedPublish``; it draws on the geometry of the last
+    initialization). Each publish sets transforms and properties with ``time_in_recording = t``
+    (see :func:`start_recording`); with ``camera`` and ``follow`` it calls
+    ``SetCameraPose(*camera_pose(assembly, target))``, so the camera keeps its offset from the
+    lagging target. That is live only (Meshcat cannot record the orbit target): a recording
+    replays with the last camera pose. A non-finite payload or quadrotor state is
+    skipped (the last drawn pose stays) so that a diverging run still records up to its end.
+
+    Arguments: ``camera`` (default True) sets the initial view; ``follow`` (default True) makes the
+    target follow with time constant ``follow_time_constant`` (s, default :data:`FOLLOW_TIME_CONSTANT`;
+    0 follows rigidly). While following, each publish puts the camera back at its offset (a user's
+    orbit or zoom lasts one period); pass ``follow=False`` to orbit freely.
+    ``ground_height`` (m, world z; None: no ground) draws a 20 m square translucent ground plane
+    (:data:`GROUND_RGBA`) with its top face at that height.
 
     Meshcat paths (attributes): ``platform_path`` (payload frame F2, origin at the payload
     COM), ``sub_paths[i]`` (body frame of quadrotor i at its joint centre),
     ``thrust_paths[i]`` (child of ``sub_paths[i]``; its ``scale`` is [1, 1, T_i/thrust_max]),
-    ``ghost_path``.
+    ``ghost_path``, ``setpoint_paths[i]`` (the commanded pose of quadrotor i),
+    ``ground_path``.
     """
 
-    def __init__(self, meshcat: Meshcat, assembly: Assembly, period: float = 1 / 32, prefix: str = "ava"):
+    def __init__(
+        self,
+        meshcat: Meshcat,
+        assembly: Assembly,
+        period: float = 1 / 32,
+        prefix: str = "ava",
+        *,
+        camera: bool = True,
+        follow: bool = True,
+        follow_time_constant: float = FOLLOW_TIME_CONSTANT,
+        ground_height: float | None = None,
+    ):
         super().__init__()
         if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
             raise ValueError(f"period = {period!r}: must be a finite number of seconds > 0")
+        if not (math.isfinite(follow_time_constant) and follow_time_constant >= 0):
+            raise ValueError(f"follow_time_constant = {follow_time_constant!r}: must be a finite number of s >= 0")
+        if ground_height is not None and not math.isfinite(ground_height):
+            raise ValueError(f"ground_height = {ground_height!r}: must be finite (m) or None")
         self.meshcat = meshcat
         self.assembly = assembly
         self.period = float(period)
+        self.camera = bool(camera)
+        self.follow = bool(follow)
+        self.follow_time_constant = float(follow_time_constant)
+        self.ground_height = None if ground_height is None else float(ground_height)
         n = assembly.n
         self.n = n
         root = "/" + prefix.strip("/")
         self.prefix = root
         names = [_safe_name(s.name) for s in assembly.subs]
-        if len(set(names)) != n or {"platform", "ghost"} & set(names):
+        if len(set(names)) != n or {"platform", "ghost", "setpoint", "ground"} & set(names):
             names = [f"sub{i}" for i in range(n)]
         self.platform_path = f"{root}/platform"
         self.ghost_path = f"{root}/ghost"
+        self.ground_path = f"{root}/ground"
         self.sub_paths = [f"{root}/{name}" for name in names]
+        self.setpoint_paths = [f"{root}/setpoint/{name}" for name in names]
         self.thrust_paths = [f"{p}/thrust" for p in self.sub_paths]
         self._head_paths = [f"{p}/thrust_head" for p in self.sub_paths]
         self._R_head = RotationMatrix.MakeXRotation(math.pi)  # the cone's apex points along +z
@@ -217,9 +373,39 @@ class MeshcatAssemblyVisualizer(LeafSystem):
         self._sub_port = self.DeclareVectorInputPort("sub_states", SUB_STATE_SIZE * n)
         self._thrust_port = self.DeclareVectorInputPort("thrust", n)
         self._reference_port = self.DeclareVectorInputPort("reference", REFERENCE_SIZE)
+        self._setpoint_port = self.DeclareVectorInputPort("attitude_setpoint", 4 * n)
+        self._target = self.DeclareDiscreteState(6)  # camera target, initial target (m, world)
+        self.DeclareInitializationDiscreteUpdateEvent(self._init_target)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update_target)
         self.DeclareInitializationPublishEvent(self._initialize)
         self.DeclarePeriodicPublishEvent(self.period, 0.0, self._publish)
         self.DeclareForcedPublishEvent(self._publish)
+
+    # ------------------------------------------------------------------ the camera target
+
+    def camera_target(self, context) -> np.ndarray:
+        """m, world: the camera target after the last periodic update (the AVA COM through the lag).
+
+        A publish at t_k comes before the update due at t_k, so it draws ``follow_target`` of this and
+        the AVA COM at t_k: after ``AdvanceTo(t_k)`` this is the target drawn at t_(k-1)."""
+        return context.get_discrete_state(self._target).get_value()[0:3].copy()
+
+    def _com(self, context) -> np.ndarray | None:
+        p = self._payload_port.Eval(context)[P]
+        return p if np.all(np.isfinite(p)) else None
+
+    def _init_target(self, context, discrete_state) -> None:
+        p = self._com(context)
+        if p is not None:
+            discrete_state.get_mutable_vector(self._target).SetFromVector(np.concatenate([p, p]))
+
+    def _update_target(self, context, discrete_state) -> None:
+        p = self._com(context)
+        if p is None or not self.follow:
+            return
+        xd = context.get_discrete_state(self._target).get_value()
+        target = follow_target(xd[0:3], p, self.period, self.follow_time_constant)
+        discrete_state.get_mutable_vector(self._target).SetFromVector(np.concatenate([target, xd[3:6]]))
 
     # ------------------------------------------------------------------ geometry (once)
 
@@ -254,17 +440,36 @@ class MeshcatAssemblyVisualizer(LeafSystem):
         mc.SetTransform(shaft, RigidTransform(np.array([0.0, 0.0, 0.5 * THRUST_ARROW_LENGTH])))
         mc.SetObject(self._head_paths[i], MeshcatCone(_HEAD_HEIGHT, _HEAD_RADIUS, _HEAD_RADIUS), THRUST_RGBA)
 
+    def _add_setpoint_ghost(self, i: int) -> None:
+        mc, path, c = self.meshcat, self.setpoint_paths[i], sub_rgba(i)
+        rgba = Rgba(c.r(), c.g(), c.b(), SETPOINT_ALPHA)
+        g = _GHOST_GROW
+        for k, yaw in enumerate((math.pi / 4, -math.pi / 4)):
+            arm = Box(g * _QUAD_DIAGONAL, g * _QUAD_ARM_WIDTH, g * _QUAD_ARM_THICKNESS)
+            mc.SetObject(f"{path}/arm{k}", arm, rgba)
+            mc.SetTransform(f"{path}/arm{k}", RigidTransform(RotationMatrix.MakeZRotation(yaw), np.zeros(3)))
+        mc.SetObject(f"{path}/axis", Cylinder(0.5 * _SHAFT_RADIUS, SETPOINT_AXIS_LENGTH), rgba)
+        mc.SetTransform(f"{path}/axis", RigidTransform(np.array([0.0, 0.0, 0.5 * SETPOINT_AXIS_LENGTH])))
+
     def _create_geometry(self) -> None:
-        self.meshcat.Delete(self.prefix)
+        mc = self.meshcat
+        mc.Delete(self.prefix)
         self._add_platform(self.platform_path, PLATFORM_RGBA)
         self._add_platform(self.ghost_path, GHOST_RGBA)
         for i in range(self.n):
             self._add_quadrotor(i)
+            self._add_setpoint_ghost(i)
+        if self.ground_height is not None:
+            mc.SetObject(self.ground_path, Box(_GROUND_SIDE, _GROUND_SIDE, _GROUND_THICKNESS), GROUND_RGBA)
+            p = np.array([0.0, 0.0, self.ground_height - 0.5 * _GROUND_THICKNESS])
+            mc.SetTransform(self.ground_path, RigidTransform(p))
 
     # ------------------------------------------------------------------ events
 
     def _initialize(self, context) -> None:
         self._create_geometry()
+        if self.camera and self._com(context) is not None:
+            self.meshcat.SetCameraPose(*camera_pose(self.assembly, self.camera_target(context)))
         self._publish(context)
 
     def _publish(self, context) -> None:
@@ -272,7 +477,8 @@ class MeshcatAssemblyVisualizer(LeafSystem):
         x = self._payload_port.Eval(context)
         subs = self._sub_port.Eval(context).reshape(self.n, SUB_STATE_SIZE)
         scales = _scales(self._thrust_port.Eval(context), self._thrust_max)
-        if np.all(np.isfinite(x)) and np.linalg.norm(x[Q]) > 1e-12:
+        finite_payload = bool(np.all(np.isfinite(x)) and np.linalg.norm(x[Q]) > 1e-12)
+        if finite_payload:
             mc.SetTransform(self.platform_path, platform_pose(self.assembly, x), time_in_recording=t)
             q = subs[:, SUB_Q]
             ok = np.all(np.isfinite(q), axis=1) & (np.linalg.norm(q, axis=1) > 1e-12)
@@ -292,6 +498,28 @@ class MeshcatAssemblyVisualizer(LeafSystem):
             ref = self._reference_port.Eval(context)
             if np.all(np.isfinite(ref)) and np.linalg.norm(ref[REF_Q]) > 1e-12:
                 mc.SetTransform(self.ghost_path, reference_platform_pose(self.assembly, ref), time_in_recording=t)
+        self._publish_setpoints(context, x if finite_payload else None, t)
+        if self.camera and self.follow and finite_payload:
+            # Drake publishes at t_k before it runs the discrete update due at t_k, so the state holds the
+            # target of t_(k-1): draw the step the update at t_k is about to store. SetCameraPose is live only
+            # (Meshcat cannot animate the orbit target, and its viewer re-aims the camera at that target on
+            # every render), so a recording keeps the last pose: framed on the target at the end.
+            target = follow_target(self.camera_target(context), x[P], self.period, self.follow_time_constant)
+            mc.SetCameraPose(*camera_pose(self.assembly, target))
+
+    def _publish_setpoints(self, context, x: np.ndarray | None, t: float) -> None:
+        mc = self.meshcat
+        connected = self._setpoint_port.HasValue(context)
+        for path in self.setpoint_paths:
+            mc.SetProperty(path, "visible", connected, time_in_recording=t)
+        if not connected or x is None:
+            return
+        q_d = self._setpoint_port.Eval(context).reshape(self.n, 4)
+        ok = np.all(np.isfinite(q_d), axis=1) & (np.linalg.norm(q_d, axis=1) > 1e-12)
+        q_d = np.where(ok[:, None], q_d, np.array([1.0, 0.0, 0.0, 0.0]))  # drawn nowhere: skipped below
+        for i, X in enumerate(setpoint_poses(self.assembly, x, q_d)):
+            if ok[i]:
+                mc.SetTransform(self.setpoint_paths[i], X, time_in_recording=t)
 
 
 # --------------------------------------------------------------------------- recording

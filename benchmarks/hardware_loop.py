@@ -38,7 +38,8 @@ def main() -> None:
     asm, sc = load_assembly("prototype"), load_scenario("hover")
     ava = build_diagram(
         asm, sc, plant="can",
-        plant_options={"sil": False, "interface": "virtual", "channel": "hardware-loop-bench",
+        # no supervisor: with no nodes on the bus it would never arm, and no setpoint would go out
+        plant_options={"sil": False, "interface": "virtual", "channel": "hardware-loop-bench", "supervisor": False,
                        "state_source": HeldState(PERIOD, sc.initial_payload_state())},
     )  # fmt: skip
     sim = Simulator(ava.diagram)

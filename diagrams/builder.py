@@ -236,13 +236,23 @@ def build_diagram(
 
     viz = None
     if meshcat is not None and ports.sub_states is not None:
+        # The camera frames the assembly and follows its COM; the ground plane is the scenario's floor.
+        # What it draws: in simulation (and CAN SIL) the plant's own state; on hardware (plant="can",
+        # sil=False) the ground station's view: the FMU's payload estimate and the attitudes the nodes
+        # report over CAN (the CAN plant offers no true_payload_state there).
         viz = builder.AddNamedSystem(
-            "meshcat_visualizer", MeshcatAssemblyVisualizer(meshcat, plant_asm, visualizer_period)
+            "meshcat_visualizer",
+            MeshcatAssemblyVisualizer(
+                meshcat, plant_asm, visualizer_period, ground_height=scenario.envelope.ground_height
+            ),
         )
         builder.Connect(ports.true_payload_state or ports.payload_state, viz.GetInputPort("payload_state"))
         builder.Connect(ports.sub_states, viz.GetInputPort("sub_states"))
         builder.Connect(ports.thrust, viz.GetInputPort("thrust"))
         builder.Connect(ref.GetOutputPort("reference"), viz.GetInputPort("reference"))
+        # every plant: the allocator's q_WB_d per sub-aircraft, what goes to ports.attitude_command (on CAN
+        # the bridge's attitude_command), as translucent ghosts beside the attitudes the plant reports
+        builder.Connect(alloc.GetOutputPort("attitude_command"), viz.GetInputPort("attitude_setpoint"))
 
     diagram = builder.Build()
     diagram.set_name(f"ava_{controller}_{plant}")

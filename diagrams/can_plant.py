@@ -26,19 +26,22 @@ import uuid
 import can
 import numpy as np
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import MatrixGain
+from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
 from ava_drake.errors import AvaInputError
 from ava_drake.params import Assembly
+from ava_drake.reliability import tolerated_failures
 from ava_drake.scenarios import Scenario
-from ava_drake.state import PAYLOAD_STATE_SIZE, P, V
-from hardware_interface.bridge import CanBridge
+from ava_drake.state import PAYLOAD_STATE_SIZE
+from hardware_interface.bridge import ARMING_CODES, CanBridge
 from hardware_interface.bus import FaultSpec, FaultyBus, SimClock, open_bus
 from hardware_interface.codec import Codec
-from hardware_interface.fmu import FmuEncoder, FmuStateSource, open_fmu_pty_link
-from hardware_interface.node import NodeEmulator
+from hardware_interface.fmu import FmuStateSource, open_fmu_pty_link
+from hardware_interface.node import NodeMode
+from hardware_interface.supervisor import FlightLimits, FlightSupervisor
 
-from .plants import PlantPorts, add_simulated_plant
+from .plants import PlantPorts
+from .vehicle import add_emulated_vehicle
 
 
 class PayloadStateSource(LeafSystem):
@@ -116,6 +119,11 @@ def add_can_plant(
     state_source: LeafSystem | None = None,
     restarts: list[tuple[int, float]] | None = None,
     fmu: str = "standin",
+    supervisor: bool | None = None,
+    limits: FlightLimits | None = None,
+    bus: can.BusABC | None = None,
+    initial_mode: NodeMode = NodeMode.ARMED,
+    realtime_rate: float = 1.0,
 ) -> PlantPorts:
     """Add the CAN bridge (and in SIL the emulated sub-aircraft); returns ``PlantPorts``.
 
@@ -127,12 +135,19 @@ def add_can_plant(
     ``fmu`` (SIL): ``"standin"`` samples the emulated plant's state directly (:class:`FmuStandIn`); ``"mavlink"``
     runs the real path: the plant's state → MAVLink v2 ``ODOMETRY`` (``hardware_interface.fmu.FmuEncoder``) → a
     pty → :class:`hardware_interface.fmu.FmuStateSource`, which converts it back to ENU/FLU at the COM.
+
+    ``supervisor`` (default: on hardware, not in SIL): the central's
+    :class:`~hardware_interface.supervisor.FlightSupervisor` with ``limits`` decides arming (``ARM_MODE``,
+    all-or-none), when setpoints go out, and the central failsafes; its phases are logged (``systems["flight_log"]``).
+    ``bus``: on hardware, a bus already opened (``ava fly`` listens on it for the pre-arm checks first); the caller
+    shuts it down. ``initial_mode`` (SIL): the emulated nodes' mode at start (DISARMED for a ground start).
+    ``realtime_rate`` (hardware): the rate the loop keeps (``DeadlineLoop(rate=...)``; 1 on the aircraft): the
+    bridge measures frame ages in diagram time with it.
     """
     if fmu not in ("standin", "mavlink"):
         raise AvaInputError(f"fmu '{fmu}': choose 'standin' or 'mavlink'")
 
     codec = Codec(asm, role="central")
-    node_codec = Codec(asm, role="node")
     clock = SimClock()
     if sil:
         if interface not in (None, "virtual"):
@@ -145,14 +160,30 @@ def add_can_plant(
                 "plant='can' on hardware needs a payload state source (the FMU link): "
                 "pass state_source=<a PayloadStateSource subclass>"
             )
-        central = open_bus(interface, channel, bitrate)
+        central = bus if bus is not None else open_bus(interface, channel, bitrate)
+    own_bus = sil or bus is None
     bus = FaultyBus(central, faults, clock) if faults is not None else central
     bridge = builder.AddNamedSystem(
-        "can_bridge", CanBridge(asm, bus, codec, period=period, telemetry_timeout=telemetry_timeout, clock=clock)
+        "can_bridge",
+        CanBridge(
+            asm,
+            bus,
+            codec,
+            period=period,
+            telemetry_timeout=telemetry_timeout,
+            clock=clock,
+            time_scale=1.0 if sil else realtime_rate,
+        ),  # fmt: skip
     )
-    closers = [bus.shutdown, bridge.close]  # popped last first: the bridge drains the bus before it is shut
+    # popped last first: the bridge drains the bus before it is shut
+    closers = [bus.shutdown, bridge.close] if own_bus else [bridge.close]
+    if supervisor is None:
+        supervisor = not sil
     if not sil:
         src = builder.AddNamedSystem("payload_state_source", state_source)
+        systems = {"bridge": bridge, "bus": bus, "clock": clock}
+        if supervisor:
+            systems.update(_add_supervisor(builder, asm, scenario, bridge, src, period, limits))
         return PlantPorts(
             attitude_command=bridge.GetInputPort("attitude_command"),
             thrust_command=bridge.GetInputPort("thrust_command"),
@@ -160,50 +191,37 @@ def add_can_plant(
             sub_states=bridge.GetOutputPort("sub_states"),
             thrust=bridge.GetOutputPort("thrust"),
             torque=None,
-            systems={"bridge": bridge, "bus": bus},
+            systems=systems,
             closers=closers,
             link_health=bridge.GetOutputPort("link_health"),
         )
 
-    # ---- SIL plant side: one bus handle per emulated node on the same virtual channel
-    sim = add_simulated_plant(builder, asm, scenario, external_setpoints=True)
-    # each node's own height above home and vertical speed (its PX4's EKF): the platform's, above the ground
-    select = np.zeros((2, PAYLOAD_STATE_SIZE))
-    select[0, P.start + 2] = select[1, V.start + 2] = 1.0
-    vz = builder.AddNamedSystem("vertical_estimate", MatrixGain(select))
-    builder.Connect(sim.payload_state, vz.get_input_port())
-    nodes = []
-    for i, sub in enumerate(asm.subs):
-        nb = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-        closers.append(nb.shutdown)
-        node = builder.AddNamedSystem(
-            f"sub{i}_can_node",
-            NodeEmulator(
-                asm, i, nb, node_codec, period=period, telemetry_period=period,
-                restart_times=[t for nid, t in (restarts or []) if nid == sub.node_id],
-            ),
-        )  # fmt: skip
-        ctl, dyn = sim.systems["sub_controllers"][i], sim.systems["sub_dynamics"][i]
-        builder.Connect(node.GetOutputPort("attitude_setpoint"), ctl.GetInputPort("attitude_setpoint"))
-        builder.Connect(node.GetOutputPort("thrust_setpoint"), ctl.GetInputPort("thrust_setpoint"))
-        builder.Connect(dyn.GetOutputPort("sub_state"), node.GetInputPort("sub_state"))
-        builder.Connect(sim.systems["thrust_demux"].get_output_port(i), node.GetInputPort("thrust"))
-        builder.Connect(vz.get_output_port(), node.GetInputPort("vertical_estimate"))
-        nodes.append(node)
-    if fmu == "mavlink":  # the real path over a pty: what the onboard computer reads from the FMU's USB port
-        link = open_fmu_pty_link()
-        closers.append(link.close)
-        p_PF = asm.fmu_position_P
-        enc = builder.AddNamedSystem("fmu_mavlink_encoder", FmuEncoder(link.fmu, asm, p_PF, period=fmu_period))
-        builder.Connect(sim.payload_state, enc.GetInputPort("payload_state"))
+    # ---- SIL plant side: the emulated vehicle, one bus handle per node on the same virtual channel
+    fmu_link = open_fmu_pty_link() if fmu == "mavlink" else None  # the FMU's USB port, as a pty
+    if fmu_link is not None:
+        closers.append(fmu_link.close)
+    vehicle = add_emulated_vehicle(
+        builder, asm, scenario,
+        lambda _node_id: can.Bus(interface="virtual", channel=channel, receive_own_messages=False),
+        period=period, restarts=restarts, fmu_link=fmu_link.fmu if fmu_link is not None else None,
+        fmu_period=fmu_period, initial_mode=initial_mode,
+    )  # fmt: skip
+    closers.extend(vehicle.closers)
+    sim, nodes = vehicle.plant, vehicle.nodes
+    if fmu_link is not None:  # the real path over a pty: what the onboard computer reads from the FMU's USB port
         fmu_sys = builder.AddNamedSystem(
             "fmu_state_source",
-            FmuStateSource(link.host, asm, p_PF, period=fmu_period, no_estimate_state=scenario.initial_payload_state()),
-        )
+            FmuStateSource(
+                fmu_link.host, asm, asm.fmu_position_P, period=fmu_period,
+                no_estimate_state=scenario.initial_payload_state(),
+            ),
+        )  # fmt: skip
     else:
         fmu_sys = builder.AddNamedSystem("fmu_stand_in", FmuStandIn(fmu_period, scenario.initial_payload_state()))
         builder.Connect(sim.payload_state, fmu_sys.GetInputPort("payload_state"))
     systems = dict(sim.systems, bridge=bridge, bus=bus, nodes=nodes, clock=clock)
+    if supervisor:
+        systems.update(_add_supervisor(builder, asm, scenario, bridge, fmu_sys, period, limits))
     return PlantPorts(
         attitude_command=bridge.GetInputPort("attitude_command"),
         thrust_command=bridge.GetInputPort("thrust_command"),
@@ -221,4 +239,43 @@ def add_can_plant(
     )
 
 
-__all__ = ["add_can_plant", "PayloadStateSource", "FmuStandIn"]
+def _add_supervisor(
+    builder: DiagramBuilder,
+    asm: Assembly,
+    scenario: Scenario,
+    bridge: CanBridge,
+    state_source: LeafSystem,
+    period: float,
+    limits: FlightLimits | None,
+) -> dict:
+    """The central's FlightSupervisor between the state source and the bridge, and a log of its decisions."""
+    sup = builder.AddNamedSystem(
+        "flight_supervisor",
+        FlightSupervisor(
+            asm, scenario.trajectory, scenario.initial_position, period=period,
+            reallocatable=tolerated_failures(asm) >= 1, arming_codes=ARMING_CODES, limits=limits,
+        ),
+    )  # fmt: skip
+    builder.Connect(state_source.GetOutputPort("payload_state"), sup.GetInputPort("payload_state"))
+    if state_source.HasOutputPort("estimate_status"):
+        builder.Connect(state_source.GetOutputPort("estimate_status"), sup.GetInputPort("estimate_status"))
+    for name in ("link_health", "node_modes", "arming_status"):
+        builder.Connect(bridge.GetOutputPort(name), sup.GetInputPort(name))
+    builder.Connect(sup.GetOutputPort("arm_request"), bridge.GetInputPort("arm_request"))
+    builder.Connect(sup.GetOutputPort("send_enable"), bridge.GetInputPort("send_enable"))
+    n = asm.n
+    mux = builder.AddNamedSystem("flight_log_mux", Multiplexer([1, 1, 1, 1, n]))
+    for i, port in enumerate((
+        sup.GetOutputPort("flight_status"), sup.GetOutputPort("arm_request"), sup.GetOutputPort("send_enable"),
+        bridge.GetOutputPort("arming_status"), bridge.GetOutputPort("node_modes"),
+    )):  # fmt: skip
+        builder.Connect(port, mux.get_input_port(i))
+    log = builder.AddNamedSystem("flight_log", VectorLogSink(4 + n, period))
+    builder.Connect(mux.get_output_port(0), log.get_input_port())
+    return {"supervisor": sup, "flight_log": log}
+
+
+FLIGHT_LOG_COLUMNS = ("flight_status", "arm_request", "send_enable", "arming_status")  # then node_modes (n)
+
+
+__all__ = ["add_can_plant", "PayloadStateSource", "FmuStandIn", "FLIGHT_LOG_COLUMNS"]

@@ -523,6 +523,11 @@ def add_multibody_plant(
     returned command ports are None.
     """
     asm = _with_options(asm, options)
+    if scenario.envelope.ground_contact:
+        raise AvaInputError(
+            f"plant 'multibody' has no floor contact: scenario '{scenario.name}' sets envelope.ground_contact; "
+            "fly it with plant 'sim' (or 'can'), or set envelope.ground_contact false"
+        )
     x0 = scenario.initial_payload_state()
     if np.any(x0[V] != 0.0) or np.any(x0[W] != 0.0):
         raise AvaInputError(

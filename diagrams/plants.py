@@ -2,8 +2,9 @@
 
 ``add_simulated_plant`` is the paper's Figure 3 below the allocator: per sub-aircraft a PX4 attitude
 controller and attitude dynamics (eq. 3), the payload dynamics (eqs. 1-2, 4-5), and (on by default,
-``joint_stops`` in the scenario) the joints' stops coupling each quadrotor to the platform at its cone. The CAN plant
-(``diagrams.can_plant``) reuses it for the emulated nodes' side in SIL.
+``joint_stops`` in the scenario) the joints' stops coupling each quadrotor to the platform at its cone, and (off by
+default, ``envelope.ground_contact``) the floor under the landing gear. The CAN plant (``diagrams.can_plant``) reuses it
+for the emulated nodes' side in SIL.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Any
 
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder, InputPort, OutputPort
-from pydrake.systems.primitives import Demultiplexer, Multiplexer
+from pydrake.systems.primitives import Adder, Demultiplexer, Multiplexer
 
 from ava_drake.errors import AvaInputError
 from ava_drake.params import Assembly
@@ -23,12 +24,14 @@ from ava_drake.scenarios import Scenario
 from ava_drake.state import Q, sub_state
 from ava_drake.systems import (
     DisturbanceSource,
+    GroundContact,
     JointStops,
     MotorDynamics,
     PayloadDynamics,
     Px4AttitudeController,
     SubAircraftAttitudeDynamics,
 )
+from ava_drake.systems.ground import lowest_foot_height
 
 
 @dataclass
@@ -48,6 +51,48 @@ class PlantPorts:
     link_health: OutputPort | None = None  # n: 1 while a node's telemetry is fresh (the CAN bridge)
     motor_thrust: OutputPort | None = None  # 4n, N, each motor's thrust
     allocation_saturated: OutputPort | None = None  # n: 1 while a sub-aircraft's PX4 allocation clips
+
+
+START_PENETRATION_LIMIT = 0.01  # m: a foot may start this far into the floor (resting sinks the prototype's 2 mm)
+START_CLEARANCE = 0.001  # m: a foot starting at most this far above the floor starts resting on it (motors idle)
+
+
+def check_feet_above_floor(asm: Assembly, scenario: Scenario, ground: GroundContact) -> None:
+    """With ground contact the feet, not the COM, must start on or above the floor: refuse a start with a foot
+    more than ``START_PENETRATION_LIMIT`` below it (the penalty spring would launch the platform)."""
+    x0 = scenario.initial_payload_state()
+    depth = scenario.envelope.ground_height - min(ground.foot_heights(x0))
+    if depth > START_PENETRATION_LIMIT:
+        raise AvaInputError(
+            f"{scenario.source}: field 'initial.position' = {scenario.initial_position.tolist()}: with "
+            f"envelope.ground_contact a foot of assembly '{asm.name}' starts {depth * 1000:.1f} mm below the floor "
+            f"(envelope.ground_height = {scenario.envelope.ground_height:g} m, at most "
+            f"{START_PENETRATION_LIMIT * 1000:g} mm allowed); start higher, e.g. resting on the gear"
+        )
+
+
+def resting_on_gear(asm: Assembly, scenario: Scenario) -> bool:
+    """Whether the scenario starts with ground contact and a foot on the floor (within ``START_CLEARANCE``)."""
+    if not scenario.envelope.ground_contact:
+        return False
+    low = lowest_foot_height(asm, scenario.initial_payload_state()) - scenario.envelope.ground_height
+    return low <= START_CLEARANCE
+
+
+def add_ground_contact(builder: DiagramBuilder, asm: Assembly, scenario: Scenario, payload: Any, dist: Any) -> Any:
+    """The floor under the landing gear (:class:`GroundContact`), its wrench summed with any disturbance's into the
+    payload's ``disturbance_wrench`` (a Drake ``Adder``). Returns the GroundContact."""
+    ground = builder.AddNamedSystem("ground_contact", GroundContact(asm, scenario.envelope.ground_height))
+    check_feet_above_floor(asm, scenario, ground)
+    builder.Connect(payload.GetOutputPort("payload_state"), ground.GetInputPort("payload_state"))
+    if dist is None:
+        builder.Connect(ground.GetOutputPort("ground_wrench"), payload.GetInputPort("disturbance_wrench"))
+        return ground
+    adder = builder.AddNamedSystem("payload_wrench_sum", Adder(2, 6))
+    builder.Connect(dist.GetOutputPort("disturbance_wrench"), adder.get_input_port(0))
+    builder.Connect(ground.GetOutputPort("ground_wrench"), adder.get_input_port(1))
+    builder.Connect(adder.get_output_port(0), payload.GetInputPort("disturbance_wrench"))
+    return ground
 
 
 def initial_sub_states(assembly: Assembly, payload_state: np.ndarray) -> list[np.ndarray]:
@@ -127,7 +172,10 @@ def add_sub_aircraft_actuation(
     the caller to connect (the CAN plant's emulated nodes drive them). A scenario's failure cuts that sub-aircraft's
     motors at its time."""
     n = asm.n
-    t0 = hover_thrusts(asm, scenario.initial_payload_state())
+    x0 = scenario.initial_payload_state()
+    t0 = hover_thrusts(asm, x0)
+    if resting_on_gear(asm, scenario):  # armed on the ground: the motors idle and the gear carries the weight
+        t0 = asm.thrust_min.copy()
     if not external_setpoints:
         att_demux = builder.AddNamedSystem("attitude_command_demux", Demultiplexer(4 * n, 4))
         thr_demux = builder.AddNamedSystem("thrust_command_demux", Demultiplexer(n, 1))
@@ -183,9 +231,11 @@ def add_simulated_plant(
     dist = None
     if scenario.disturbance.active:
         dist = builder.AddNamedSystem("disturbance", DisturbanceSource(scenario.disturbance, n))
-        builder.Connect(dist.GetOutputPort("disturbance_wrench"), payload.GetInputPort("disturbance_wrench"))
+        if not scenario.envelope.ground_contact:
+            builder.Connect(dist.GetOutputPort("disturbance_wrench"), payload.GetInputPort("disturbance_wrench"))
         sub_dist_demux = builder.AddNamedSystem("sub_disturbance_demux", Demultiplexer(3 * n, 3))
         builder.Connect(dist.GetOutputPort("sub_disturbance"), sub_dist_demux.get_input_port(0))
+    ground = add_ground_contact(builder, asm, scenario, payload, dist) if scenario.envelope.ground_contact else None
     subs = []
     for i, xs0 in enumerate(initial_sub_states(asm, x0)):
         dyn = builder.AddNamedSystem(f"sub{i}_attitude_dynamics", SubAircraftAttitudeDynamics(asm, i, xs0))
@@ -208,7 +258,10 @@ def add_simulated_plant(
         builder.Connect(stops.GetOutputPort("stop_torque"), stop_demux.get_input_port(0))
         for i, dyn in enumerate(subs):
             builder.Connect(stop_demux.get_output_port(i), dyn.GetInputPort("stop_torque"))
-    return actuated_plant_ports(
+    ports = actuated_plant_ports(
         act, payload.GetOutputPort("payload_state"), sub_mux.get_output_port(0), stops, dist,
         payload=payload, sub_dynamics=subs,
     )  # fmt: skip
+    if ground is not None:
+        ports.systems["ground_contact"] = ground
+    return ports

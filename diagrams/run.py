@@ -68,7 +68,7 @@ class ExitStatus(enum.Enum):
     POSITION_RUNAWAY = "the position error exceeded the scenario's envelope"
     ANGULAR_RATE_RUNAWAY = "the payload angular rate exceeded the scenario's envelope"
     SUB_RATE_RUNAWAY = "a sub-aircraft's angular rate exceeded the scenario's envelope"
-    LANDED = "the AVA reached the floor at or below the scenario's landing speed"
+    LANDED = "the AVA reached the floor at or below the scenario's landing speed"  # only without ground contact
     CRASHED = "the AVA hit the floor faster than the scenario's landing speed"
 
 
@@ -93,8 +93,19 @@ class SimResult:
         return self.status is ExitStatus.COMPLETE
 
 
+AIRBORNE_CLEARANCE = 0.02  # m: with ground contact the AVA is airborne once its lowest foot is this far up (a hop
+# of a few mm while the controller takes the weight off the gear, or bouncing on it, is not a flight)
+
+
 class _Monitor:
     """Checks the envelope at every simulator step; stops the run with a reason.
+
+    Without ground contact the AVA COM reaching the floor ends the run (LANDED / CRASHED by its vertical speed).
+    With it (``envelope.ground_contact``) the gear stands on the floor: a touchdown (the first foot reaching the
+    floor after the lowest foot was more than ``AIRBORNE_CLEARANCE`` up, a hysteresis against chatter while
+    resting) records its time and the COM's vertical speed, both interpolated linearly between the last step
+    above and the first at or below the floor, in ``touchdowns``; one faster than ``max_landing_speed`` ends the
+    run CRASHED, as does the COM itself reaching the floor (the platform over or through its gear).
 
     Called once per integration step, so it keeps the subsystem contexts it reads (they live as
     long as the root context) and reads the reference from the reference system's output port,
@@ -109,6 +120,10 @@ class _Monitor:
         self.payload = ava.plant.systems.get("payload")
         self.subs = ava.plant.systems.get("sub_dynamics", [])
         self.traj = ava.scenario.trajectory
+        self.contact = ava.plant.systems.get("ground_contact") if env.ground_contact else None
+        self.touchdowns: list[dict[str, float]] = []
+        self._airborne = False
+        self._last: tuple[float, float, float] | None = None  # t (s), lowest foot's height (m), v_z (m/s)
         reference = getattr(ava, "reference", None)
         self._ref_port = reference.GetOutputPort("reference") if reference is not None else None
         self._root = None
@@ -130,6 +145,32 @@ class _Monitor:
         self.message = f"run stopped at t = {t:.3f} s: {status.value} ({detail})"
         return EventStatus.ReachedTermination(self.ava.diagram, self.message)
 
+    def _ground(self, root: Context, x: list[float]) -> EventStatus | None:
+        """Touchdowns on the gear; the COM at the floor is a crash."""
+        t = root.get_time()
+        if x[2] <= self.ground:
+            return self._stop(
+                root, ExitStatus.CRASHED, f"the COM reached the floor, vertical speed {-x[9]:.2f} m/s down: the "
+                "platform is over or through its gear",
+            )  # fmt: skip
+        low = min(self.contact.foot_heights(x)) - self.ground
+        last, self._last = self._last, (t, low, x[9])
+        if low > AIRBORNE_CLEARANCE:
+            self._airborne = True
+        elif low <= 0.0 and self._airborne:
+            self._airborne = False
+            t_td, v_z = t, x[9]
+            if last is not None and last[1] > 0.0:  # interpolate to the crossing
+                f = last[1] / (last[1] - low)
+                t_td, v_z = last[0] + f * (t - last[0]), last[2] + f * (x[9] - last[2])
+            self.touchdowns.append({"t": t_td, "v_down": -v_z})
+            if -v_z > self.max_landing:
+                return self._stop(
+                    root, ExitStatus.CRASHED, f"touchdown at t = {t_td:.3f} s, vertical speed {-v_z:.2f} m/s down, "
+                    f"limit {self.max_landing:g} m/s",
+                )  # fmt: skip
+        return None
+
     def __call__(self, root: Context) -> EventStatus:
         if self.payload is None:
             return EventStatus.Succeeded()
@@ -138,7 +179,11 @@ class _Monitor:
         x = self._payload_ctx.get_continuous_state_vector().CopyToVector().tolist()
         if not all(map(math.isfinite, x)):
             return self._stop(root, ExitStatus.NONFINITE_STATE, "payload state")
-        if x[2] <= self.ground:  # the floor: the first step at or below it ends the run
+        if self.contact is not None:
+            stop = self._ground(root, x)
+            if stop is not None:
+                return stop
+        elif x[2] <= self.ground:  # the floor: the first step at or below it ends the run
             v_z = x[9]
             status = ExitStatus.LANDED if -v_z <= self.max_landing else ExitStatus.CRASHED
             return self._stop(root, status, f"vertical speed {-v_z:.2f} m/s down, limit {self.max_landing:g} m/s")
@@ -244,6 +289,8 @@ def run_diagram(
     summary: dict[str, object] = dict(summarize_run(log, ava.plant_assembly, scenario.failures)) if log else {}
     summary.update({"wall_time_s": wall, "sim_time_s": t, "realtime_factor": t / wall if wall > 0 else math.inf})
     summary["status"] = monitor.status.name
+    if monitor.contact is not None:
+        summary["touchdowns"] = list(monitor.touchdowns)  # [{t (s), v_down (m/s, COM)}] (_Monitor)
     msg = monitor.message or f"completed {t:.2f} s"
     root = sim.get_context()
     stats = ava.controller_statistics(root)

@@ -1,5 +1,5 @@
-"""An emulated PX4 sub-aircraft behind a bus node: decodes setpoints, publishes telemetry and heartbeat,
-and on setpoint loss behaves as PX4 offboard does."""
+"""An emulated PX4 sub-aircraft behind a bus node: decodes setpoints, publishes telemetry and heartbeat, arms and
+disarms on ARM_MODE and on setpoint loss behaves as PX4 offboard does (the modes: :mod:`.arming`)."""
 
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ from ava_drake.systems.faults import (
     descent_thrust_fraction,
 )
 
+from .arming import COM_DISARM_PRFLT, Event, node_step
 from .codec import Codec
 from .errors import ProtocolError
 from .link import CounterTracker, RejectCounter
@@ -62,20 +63,28 @@ class NodeEmulator(LeafSystem):
     queue is empty; python-can's own ``can_filters`` would end a non-blocking drain at the
     first filtered frame), decodes the frames addressed to its node (8-byte extended frames
     for other nodes are skipped and counted as ignored; bad frames are counted, never
-    raised), and holds the newest one for the PX4 attitude controller. As PX4
-    offboard mode does on setpoint loss (``DESIGN.md`` §5): after ``hold_after`` seconds
-    without a new setpoint it holds level at its heading with the hover thrust (HOLD); after
-    ``COM_OF_LOSS_T`` = ``failsafe_after`` seconds it enters FAILSAFE, our ``COM_OBL_RC_ACT``: a controlled
-    descent, level at its heading, at ``MPC_LAND_SPEED`` (0.7 m/s) on its own vertical-speed estimate
-    (``vertical_estimate``; thrust = hover share · (1 + K (v_d − v_z)/g), K = 2 /s, within 0.5-1.5 × hover), so
-    the assembly comes down at 0.7 m/s if every node is in failsafe; then land detection (below 0.3 m above
-    home with |v_z| < 0.1 m/s for 1 s: still alone is not enough, since the others can hold the platform up)
-    and DISARMED: thrust 0. A new setpoint returns it to OFFBOARD from HOLD or FAILSAFE,
-    not from DISARMED. ``ARM_MODE`` from the central sets DISARMED (thrust 0: disarm, kill) or ARMED; a node
-    starts in ``initial_mode`` (ARMED by default: the SIL's scenarios start in the air), and ignores setpoints
-    (counted) while DISARMED. The mode timers run on simulation time, so the test can assert them. It
-    publishes ATT_TELEM and RATE_TELEM every ``telemetry_period`` and HEARTBEAT at 1 Hz
-    (uptime since its (re)start: :meth:`restart`, or ``restart_times``, makes it go backwards).
+    raised), and holds the newest one for the PX4 attitude controller.
+
+    Its mode follows the one table of :mod:`.arming` (:data:`~.arming.NODE_TRANSITIONS`, ``docs/protocol.md``
+    §8), on the events of each update: ``ARM_MODE`` DISARMED (disarm; a kill in flight, from any mode) or ARMED
+    (arms, from DISARMED only); a new setpoint (OFFBOARD from ARMED, HOLD or FAILSAFE; ignored and counted in
+    ``ignored_disarmed`` while DISARMED); the age of the last setpoint beyond ``hold_after`` (OFFBOARD → HOLD:
+    level at its heading with the hover thrust) and beyond ``COM_OF_LOSS_T`` = ``failsafe_after`` (→ FAILSAFE,
+    our ``COM_OBL_RC_ACT``: a controlled descent, level at its heading, at ``MPC_LAND_SPEED`` (0.7 m/s) on its
+    own vertical-speed estimate (``vertical_estimate``; thrust = hover share · (1 + K (v_d − v_z)/g), K = 2 /s,
+    within 0.5-1.5 × hover), so the assembly comes down at 0.7 m/s if every node is in failsafe); land detection
+    in that descent (below 0.3 m above home with |v_z| < 0.1 m/s for 1 s: still alone is not enough, since the
+    others can hold the platform up) → DISARMED; and ARMED for ``COM_DISARM_PRFLT`` = ``disarm_preflight``
+    (10 s) without a setpoint → DISARMED. DISARMED puts out thrust 0; ARMED idles at thrust setpoint 0 (the
+    motors' idle is modelled downstream). A node starts in ``initial_mode``: ARMED by default (the SIL's
+    scenarios start in the air: the hover share until its first update, whose setpoint makes it OFFBOARD),
+    DISARMED for a ground start. The timers run on simulation time, from the last accepted setpoint (or from
+    arming), so a test can assert them; every mode change is in ``mode_log``.
+
+    It publishes ATT_TELEM and RATE_TELEM every ``telemetry_period``, HEARTBEAT at 1 Hz and, right after an
+    update that changed its mode, at once (so the central's acknowledgement of ARM_MODE is not up to 1 s
+    late); every heartbeat sent is in ``heartbeat_log``. Uptime counts since its (re)start: :meth:`restart`,
+    or ``restart_times``, makes it go backwards.
 
     Input ports:
       - ``sub_state`` (7): the quadrotor's q_WB and w_WB_B (rad/s), ENU/FLU, required.
@@ -102,6 +111,7 @@ class NodeEmulator(LeafSystem):
         hover_thrust: float | None = None,
         restart_times: list[float] | None = None,
         initial_mode: NodeMode = NodeMode.ARMED,
+        disarm_preflight: float = COM_DISARM_PRFLT,
     ):
         super().__init__()
         self.index = index
@@ -111,6 +121,7 @@ class NodeEmulator(LeafSystem):
         self.codec = codec or Codec(assembly, role="node")
         self.hold_after = 3.0 * period if hold_after is None else hold_after  # s: "a few missed periods"
         self.failsafe_after = failsafe_after
+        self.disarm_preflight = disarm_preflight  # s, COM_DISARM_PRFLT (<= 0: never)
         self.hover = assembly.m_t * assembly.gravity / assembly.n if hover_thrust is None else hover_thrust
         self._tmax = sub.thrust_max
         self._g = assembly.gravity
@@ -119,11 +130,20 @@ class NodeEmulator(LeafSystem):
         self.received = 0
         self.ignored = 0
         self.mode_log: list[tuple[float, NodeMode]] = []  # (simulation time, new mode)
+        self.heartbeat_log: list[tuple[float, NodeMode]] = []  # (simulation time, mode) of every heartbeat sent
+        try:
+            initial_mode = NodeMode(initial_mode)
+        except ValueError:
+            raise ValueError(
+                f"initial_mode = {initial_mode!r} is not a node mode; give NodeMode.ARMED (in the air) or DISARMED "
+                "(on the ground)"
+            ) from None
         x0 = np.zeros(_SIZE)
         x0[_Q] = [1.0, 0, 0, 0]
-        x0[_T] = self.hover
-        x0[_MODE] = NodeMode(initial_mode)
-        x0[_TLAST] = -math.inf
+        # an in-air start (ARMED) holds the hover share until its first update, which normally brings a setpoint
+        x0[_T] = 0.0 if initial_mode == NodeMode.DISARMED else self.hover
+        x0[_MODE] = initial_mode
+        x0[_TLAST] = 0.0  # an ARMED start counts COM_DISARM_PRFLT from t = 0, as if armed then
         x0[_STILL] = -math.inf
         self.ignored_disarmed = 0  # setpoints that arrived while DISARMED
         self._xd = self.DeclareDiscreteState(BasicVector(x0))
@@ -189,58 +209,64 @@ class NodeEmulator(LeafSystem):
             self.counters.reset("sp")
         sp, arm = self._drain()
         mode = NodeMode(int(x[_MODE]))
-        new = mode
-        if arm is not None:  # the central's ARM_MODE: disarm (kill) or arm
-            if int(arm.mode) == NodeMode.DISARMED:
-                new = NodeMode.DISARMED
-            elif mode == NodeMode.DISARMED:
-                new = NodeMode.ARMED
-                x[_TLAST] = t  # the offboard-loss timers start from arming
-        if new == NodeMode.DISARMED:
-            if sp is not None:
-                self.ignored_disarmed += 1
-            x[_T] = 0.0
+        # the events of this update, applied in arming.EVENT_ORDER by the one table (arming.NODE_TRANSITIONS)
+        events = set()
+        if arm is not None:  # the central's ARM_MODE: DISARMED disarms (a kill in flight); ARMED/OFFBOARD arms
+            events.add(Event.DISARM if int(arm.mode) == NodeMode.DISARMED else Event.ARM)
+        if sp is not None:
+            events.add(Event.SETPOINT)
+        armed = node_step(mode, events & {Event.DISARM, Event.ARM})
+        if armed == NodeMode.ARMED and mode == NodeMode.DISARMED:
+            x[_TLAST] = t  # COM_DISARM_PRFLT and the offboard-loss timers start from arming
+        if sp is not None and armed == NodeMode.DISARMED:
+            self.ignored_disarmed += 1  # the table ignores it; counted
         elif sp is not None:
+            x[_TLAST] = t
+        age = t - x[_TLAST]
+        if age > self.hold_after:
+            events.add(Event.HOLD_TIMEOUT)
+        if age > self.failsafe_after:
+            events.add(Event.LOSS_TIMEOUT)
+        if self.disarm_preflight > 0 and age >= self.disarm_preflight - 1e-9:
+            events.add(Event.PREFLIGHT_TIMEOUT)
+        new = NodeMode(node_step(mode, events - {Event.LANDED}))
+        if new == NodeMode.FAILSAFE and self._landed(context, t, x):  # the descent's thrust into x
+            new = NodeMode(node_step(new, {Event.LANDED}))
+        # what each mode flies
+        if new == NodeMode.DISARMED or new == NodeMode.ARMED:
+            x[_T] = 0.0  # motors off (DISARMED) or idling (ARMED: thrust setpoint 0, idle modelled downstream)
+        elif new == NodeMode.OFFBOARD and sp is not None:
             x[_Q] = rotmat_to_quat(sp.R_WB_d)
             x[_T] = min(max(sp.thrust, 0.0), self._tmax)
-            x[_TLAST] = t
             x[_STILL] = -math.inf
-            new = NodeMode.OFFBOARD
-        else:
-            age = t - x[_TLAST]
-            if new == NodeMode.OFFBOARD and age > self.hold_after:
-                new = NodeMode.HOLD
-            if new in (NodeMode.OFFBOARD, NodeMode.HOLD) and age > self.failsafe_after:
-                new = NodeMode.FAILSAFE
-            if new != mode and new in (NodeMode.HOLD, NodeMode.FAILSAFE):
-                # level at the current heading
-                q = self._state_port.Eval(context)[0:4]
-                yaw = rotmat_to_rpy(quat_to_rotmat(q))[2]
-                x[_Q] = rotmat_to_quat(rpy_to_rotmat(np.array([0.0, 0.0, yaw])))
+        elif new in (NodeMode.HOLD, NodeMode.FAILSAFE) and new != mode:
+            # level at the current heading
+            q = self._state_port.Eval(context)[0:4]
+            yaw = rotmat_to_rpy(quat_to_rotmat(q))[2]
+            x[_Q] = rotmat_to_quat(rpy_to_rotmat(np.array([0.0, 0.0, yaw])))
+            if new == NodeMode.HOLD:
                 x[_T] = self.hover * HOLD_THRUST_FRACTION
-            if new == NodeMode.FAILSAFE:
-                new = self._descend(context, t, x)
         if new != mode:
             self.mode_log.append((t, new))
+            # at once, from the update itself (a publish event at this time would still see the old mode), as a
+            # node sending on the change would: the central's acknowledgement is not up to 1 s late
+            self._send_heartbeat(t, x[_UP0], new)
         x[_MODE] = float(new)
         discrete_state.get_mutable_vector(self._xd).SetFromVector(x)
 
-    def _descend(self, context, t: float, x: np.ndarray) -> NodeMode:
-        """The failsafe descent's thrust into ``x``, and the mode after land detection (FAILSAFE or DISARMED)."""
+    def _landed(self, context, t: float, x: np.ndarray) -> bool:
+        """The failsafe descent's thrust into ``x``; True once land detection holds (the table's LANDED)."""
         if not self._vz_port.HasValue(context):
             x[_T] = self.hover
-            return NodeMode.FAILSAFE
+            return False
         height, vz = self._vz_port.Eval(context).tolist()
         x[_T] = self.hover * float(descent_thrust_fraction(vz, self._g))
         if abs(vz) < LAND_DETECT_SPEED and height < LAND_DETECT_HEIGHT:
             if x[_STILL] == -math.inf:
                 x[_STILL] = t
-            if t - x[_STILL] >= LAND_DETECT_TIME:
-                x[_T] = 0.0
-                return NodeMode.DISARMED
-        else:
-            x[_STILL] = -math.inf
-        return NodeMode.FAILSAFE
+            return t - x[_STILL] >= LAND_DETECT_TIME
+        x[_STILL] = -math.inf
+        return False
 
     # ------------------------------------------------------------------ transmit
 
@@ -264,11 +290,14 @@ class NodeEmulator(LeafSystem):
 
     def _heartbeat(self, context) -> None:
         xd = context.get_discrete_state(self._xd).get_value()
-        uptime = int(max(0.0, context.get_time() - xd[_UP0]))
+        self._send_heartbeat(context.get_time(), xd[_UP0], NodeMode(int(xd[_MODE])))
+
+    def _send_heartbeat(self, t: float, up0: float, mode: NodeMode) -> None:
         try:
-            self._send(self.codec.encode_heartbeat(self.node_id, uptime, 0, int(xd[_MODE])))
+            self._send(self.codec.encode_heartbeat(self.node_id, int(max(0.0, t - up0)), 0, int(mode)))
         except ProtocolError as e:
             self.rejects.record(e)
+        self.heartbeat_log.append((t, mode))
 
     def restart(self) -> None:
         """Emulate a reboot: uptime starts again from 0 at the next update, counters reset."""

@@ -4,7 +4,11 @@
 :class:`PreflightReport`: per node of the assembly file, its newest heartbeat (mode, health, when) and how many
 attitude and rate telemetry frames arrived; nodes heard that the assembly does not name; frames rejected. A node
 passes when its heartbeat is fresh (within ``heartbeat_timeout``, 3 s as DroneCAN's offline rule, of the end of
-listening) and reports health OK, and its telemetry is fresh (within ``telemetry_timeout``).
+listening) and reports health OK, speaks this protocol version (:data:`~.ids.PROTOCOL_VERSION`), reports
+DISARMED (arming starts from DISARMED: a node already armed is a failure), is the board the assembly file names
+(its heartbeat's unique ID equals ``sub_aircraft[*].unique_id`` where the file gives one) and no other node
+reports the same unique ID; and its telemetry is fresh (within ``telemetry_timeout``). The FMU's freshness is
+checked elsewhere: pass it to :meth:`PreflightReport.failures` (``fmu_fresh``) to have it named too.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from ava_drake.params import Assembly
 
 from .codec import Codec
 from .errors import ForeignNodeError, ProtocolError
+from .ids import PROTOCOL_VERSION, Mode
 from .link import RejectCounter
 from .messages import AttTelem, Heartbeat, RateTelem
 
@@ -36,6 +41,8 @@ class NodeSeen:
     heartbeat_at: float = -math.inf
     mode: int | None = None
     health: int | None = None
+    unique_id: int | None = None  # of the newest heartbeat
+    protocol_version: int | None = None  # of the newest heartbeat
     att_frames: int = 0
     rate_frames: int = 0
     telemetry_at: float = -math.inf
@@ -59,8 +66,11 @@ class PreflightReport:
         name = next(s.name for s in self.assembly.subs if s.node_id == node_id)
         return f"{node_id} ({name})"
 
-    def failures(self) -> list[str]:
-        """One phrase per failed check, in the assembly's node order; empty when every node is fit."""
+    def failures(self, fmu_fresh: bool | None = None) -> list[str]:
+        """One phrase per failed check, in the assembly's node order; empty when every node is fit.
+
+        ``fmu_fresh``: whether the FMU's estimate is fresh, if the caller checked it (False adds
+        "FMU estimate not fresh"; None checks nothing)."""
         out = []
         no_hb = [n for n, s in self.nodes.items() if self.end - s.heartbeat_at > self.heartbeat_timeout]
         if no_hb:
@@ -76,6 +86,31 @@ class PreflightReport:
         ]
         if no_tel:
             out.append(f"no fresh telemetry from node {', '.join(self._label(n) for n in no_tel)}")
+        heard = [n for n in self.nodes if n not in no_hb]
+        for n in heard:
+            v = self.nodes[n].protocol_version
+            if v != PROTOCOL_VERSION:
+                out.append(f"node {self._label(n)} speaks protocol version {v}, not {PROTOCOL_VERSION}")
+        for s in self.assembly.subs:
+            got = self.nodes[s.node_id].unique_id
+            if s.unique_id is not None and s.node_id in heard and got != s.unique_id:
+                out.append(
+                    f"node {self._label(s.node_id)} unique ID 0x{got:08X} heard, 0x{s.unique_id:08X} expected "
+                    "(the assembly's unique_id: another board on this node ID)"
+                )
+        by_uid: dict[int, list[int]] = {}
+        for n in heard:
+            if self.nodes[n].unique_id is not None:
+                by_uid.setdefault(self.nodes[n].unique_id, []).append(n)
+        for uid, ns in by_uid.items():
+            if len(ns) > 1:
+                out.append(f"nodes {', '.join(self._label(n) for n in ns)} report one unique ID 0x{uid:08X}")
+        armed = [n for n in heard if self.nodes[n].mode != Mode.DISARMED]
+        if armed:
+            what = ", ".join(f"{self._label(n)} {_mode_name(self.nodes[n].mode)}" for n in armed)
+            out.append(f"node {what} not DISARMED: disarm before arming")
+        if fmu_fresh is False:
+            out.append("FMU estimate not fresh")
         if self.unknown_nodes:
             out.append(f"nodes not in the assembly file on the bus: {', '.join(map(str, sorted(self.unknown_nodes)))}")
         return out
@@ -83,6 +118,13 @@ class PreflightReport:
     @property
     def ok(self) -> bool:
         return not self.failures()
+
+
+def _mode_name(mode: int | None) -> str:
+    try:
+        return Mode(mode).name
+    except ValueError:
+        return f"mode {mode}"
 
 
 def listen(
@@ -122,6 +164,7 @@ def listen(
         t = clock()
         if isinstance(m, Heartbeat):
             seen.heartbeat_at, seen.mode, seen.health = t, int(m.mode), int(m.health)
+            seen.unique_id, seen.protocol_version = int(m.unique_id), int(m.protocol_version)
         elif isinstance(m, AttTelem):
             seen.att_frames += 1
             seen.telemetry_at = t

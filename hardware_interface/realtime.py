@@ -34,6 +34,7 @@ class LoopStats:
     periods_run: int = 0
     periods_skipped: int = 0
     skips: int = 0  # times the loop woke up late by a whole period or more
+    periods_late: int = 0  # without skipping (a plant's loop): periods run a whole period or more late
     lateness: list[float] = field(default_factory=list)  # per period run: its start − its deadline
     work: list[float] = field(default_factory=list)  # per period run: the time advancing the diagram took
 
@@ -47,6 +48,7 @@ class LoopStats:
             "periods_run": self.periods_run,
             "periods_skipped": self.periods_skipped,
             "skips": self.skips,
+            "periods_late": self.periods_late,
             "lateness_p50_ms": q(self.lateness, 50),
             "lateness_p99_ms": q(self.lateness, 99),
             "lateness_max_ms": max(self.lateness) * 1e3 if self.lateness else math.nan,
@@ -73,6 +75,11 @@ class DeadlineLoop:
 
     ``clock``: a monotonic clock in s (``time.monotonic``); ``sleep``: sleeps s (``time.sleep``);
     ``on_period(k, t)``: called after period k's work (e.g. to check a stop condition; return True to stop).
+    ``rate``: the real-time rate, diagram seconds per wall second, in (0, 1]: 1 on the aircraft; below 1 when an
+    emulated vehicle in another process cannot keep real time on this machine and both sides slow down together
+    (every deadline is ``period / rate`` of wall time apart; the statistics are in wall time).
+    ``skip_missed``: True (the central's loop) skips missed periods; False (an emulated *plant*, whose physics must
+    not jump) runs them late, back to back, until it has caught up, and counts them in ``periods_late``.
     """
 
     def __init__(
@@ -81,21 +88,28 @@ class DeadlineLoop:
         period: float,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        skip_missed: bool = True,
+        rate: float = 1.0,
     ):
         if not (math.isfinite(period) and period > 0):
             raise ValueError(f"period {period} s: give a positive, finite period")
+        if not (math.isfinite(rate) and 0 < rate <= 1):
+            raise ValueError(f"real-time rate {rate}: give a rate in (0, 1] (1: real time)")
         self.simulator = simulator
         self.period = period
+        self.rate = float(rate)
         self.clock = clock
         self.sleep = sleep
-        self.stats = LoopStats(period)
+        self.stats = LoopStats(period / self.rate)  # its figures are per wall-clock period
+        self.skip_missed = skip_missed
 
     def run(self, duration: float, on_period: Callable[[int, float], bool] | None = None) -> LoopStats:
-        """Run for ``duration`` s of wall time (whole periods), from the diagram's current time."""
-        P = self.period
+        """Run for ``duration`` s of the diagram's time (whole periods; wall time ``duration / rate``), from the
+        diagram's current time."""
+        P = self.period / self.rate  # s of wall time per period
         context = self.simulator.get_mutable_context()
         t_sim0 = context.get_time()
-        n_periods = int(round(duration / P))
+        n_periods = int(round(duration / self.period))
         t0 = self.clock()
         k = 0
         st = self.stats
@@ -106,7 +120,9 @@ class DeadlineLoop:
                 self.sleep(deadline - now)
                 now = self.clock()
             late = now - deadline
-            if late >= P:  # woke up whole periods late: skip them, never replay them
+            if late >= P and not self.skip_missed:
+                st.periods_late += 1
+            elif late >= P:  # woke up whole periods late: skip them, never replay them
                 skip = int(late // P)
                 if k + skip >= n_periods:
                     st.periods_skipped += n_periods - k
@@ -118,10 +134,10 @@ class DeadlineLoop:
                 deadline = t0 + k * P
                 late = now - deadline
                 # the diagram's clock jumps to this period's start; the events of the skipped ones never run
-                context.SetTime(t_sim0 + k * P)
+                context.SetTime(t_sim0 + k * self.period)
                 self.simulator.Initialize()  # Drake asks for it after a time change (initialization events rerun)
             tic = self.clock()
-            self.simulator.AdvanceTo(t_sim0 + (k + 1) * P)
+            self.simulator.AdvanceTo(t_sim0 + (k + 1) * self.period)
             st.work.append(self.clock() - tic)
             st.lateness.append(late)
             st.periods_run += 1

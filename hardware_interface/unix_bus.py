@@ -18,6 +18,8 @@ safe.
 from __future__ import annotations
 
 import errno
+import json
+import math
 import os
 import queue
 import re
@@ -32,6 +34,7 @@ from pathlib import Path
 import can
 
 _FRAME = struct.Struct("<dIBBB8s")  # timestamp, arbitration id, flags, dlc, channel-free padding, data
+_HEAD = struct.Struct("<dIB")  # the frame's first fields: what the filters look at
 _EXT, _RTR, _ERR, _FD = 1, 2, 4, 8
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
@@ -76,27 +79,79 @@ class UnixDatagramBus(can.BusABC):
         self._sock.bind(str(self._path))
         self.dead_peers = 0
         self._closed = False
+        self._peers: list[tuple[Path, list | None]] = []  # peers' sockets and their published filters
+        self._peers_at = -math.inf  # monotonic time the peer list was read
+        self._kernel_filters: list[tuple[int, int, bool | None]] | None = None  # (id, mask, extended); None: all
+        self.filtered = 0  # frames the reader dropped for the filters, as SocketCAN's kernel would
         self._rx: queue.SimpleQueue = queue.SimpleQueue()
         self._reader = threading.Thread(target=self._read, name=f"unixdgram-{channel}", daemon=True)
         self._reader.start()
         super().__init__(channel=channel, **kwargs)
 
     def _read(self) -> None:
-        """Drain the socket into the queue until it is closed (the kernel's own queue is 10 datagrams deep)."""
+        """Drain the socket into the queue until it is closed (the kernel's own queue is 10 datagrams deep),
+        dropping the frames the filters refuse, as SocketCAN does in the kernel (error frames always pass)."""
         while True:
             try:
                 raw = self._sock.recv(64)
             except OSError:
                 return
+            flt = self._kernel_filters
+            if flt is not None and len(raw) == _FRAME.size:
+                _, aid, flags = _HEAD.unpack_from(raw)
+                ext = bool(flags & _EXT)
+                if not flags & _ERR and not any(
+                    (aid & mask) == (fid & mask) and (want is None or want == ext) for fid, mask, want in flt
+                ):
+                    self.filtered += 1
+                    continue
             self._rx.put(raw)
 
+    def _apply_filters(self, filters) -> None:  # noqa: ANN001 - python-can's CanFilters
+        """python-can's ``set_filters``: applied before the frame reaches the process, as SocketCAN applies them in
+        the kernel, so a non-blocking drain never stops at a refused frame. They are also published beside the
+        socket (``<socket>.filters``), so a sender skips a peer that would refuse the frame: the same delivery,
+        without waking the peer's reader for every other node's telemetry."""
+        flt_path = self._path.with_name(self._path.name + ".filters")
+        if not filters:
+            self._kernel_filters = None
+            flt_path.unlink(missing_ok=True)
+            return
+        self._kernel_filters = [(int(f["can_id"]), int(f["can_mask"]), f.get("extended")) for f in filters]
+        tmp = flt_path.with_name(flt_path.name + ".tmp")
+        tmp.write_text(json.dumps(self._kernel_filters))
+        os.replace(tmp, flt_path)
+
     SEND_TIMEOUT = 0.05  # s: how long send waits for a full peer by default
+    PEER_REFRESH = 0.1  # s: how often send re-reads the channel's directory for peers that joined
+
+    def _targets(self, aid: int, ext: bool, err: bool) -> list[Path]:
+        now = time.monotonic()
+        if now - self._peers_at > self.PEER_REFRESH:
+            peers = []
+            for p in sorted(self._dir.glob("*.sock")):
+                if p == self._path:
+                    continue
+                try:
+                    flt = [tuple(f) for f in json.loads(p.with_name(p.name + ".filters").read_text())]
+                except (OSError, ValueError):
+                    flt = None  # none published (or being rewritten): deliver everything, it filters itself
+                peers.append((p, flt))
+            self._peers = peers
+            self._peers_at = now
+        return [
+            p
+            for p, flt in self._peers
+            if flt is None
+            or err
+            or any((aid & mask) == (fid & mask) and (want is None or want == ext) for fid, mask, want in flt)
+        ]
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         raw = _pack(msg)
         full = None
         wait = self.SEND_TIMEOUT if timeout is None else timeout
-        targets = [p for p in sorted(self._dir.glob("*.sock")) if p != self._path]
+        targets = self._targets(msg.arbitration_id, msg.is_extended_id, msg.is_error_frame)
         if self._own:
             targets.append(self._path)
         for peer in targets:
@@ -108,6 +163,7 @@ class UnixDatagramBus(can.BusABC):
                 except (ConnectionRefusedError, FileNotFoundError):  # the peer died: its socket file is left
                     self.dead_peers += 1
                     peer.unlink(missing_ok=True)
+                    self._peers_at = -math.inf  # re-read the peers at the next send
                     break
                 except OSError as e:
                     if e.errno not in (errno.EAGAIN, errno.ENOBUFS):
@@ -126,7 +182,7 @@ class UnixDatagramBus(can.BusABC):
             return None, False
         if len(raw) != _FRAME.size:
             raise can.CanOperationError(f"unixdgram: a datagram of {len(raw)} bytes is not a frame ({_FRAME.size})")
-        return _unpack(raw, self._channel), False
+        return _unpack(raw, self._channel), self._kernel_filters is not None
 
     def shutdown(self) -> None:
         if self._closed:
@@ -134,6 +190,7 @@ class UnixDatagramBus(can.BusABC):
         self._closed = True
         super().shutdown()
         self._path.unlink(missing_ok=True)
+        self._path.with_name(self._path.name + ".filters").unlink(missing_ok=True)
         try:
             self._sock.shutdown(socket.SHUT_RDWR)
         except OSError:

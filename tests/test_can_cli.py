@@ -95,8 +95,9 @@ def test_can_sil_writes_a_log_whose_numbers_add_up(sil_log):
     heartbeat at 0 and 1 s: 3 x 256 + 2 = 770, none failing. Each node drains its setpoints at k/256 + 1/512: 256
     each, and its first one switches it to OFFBOARD at 1/512 s = 0.001953 s. The central receives, from each
     node, ATT and RATE at k/256 for k = 0..256 (the publish at the final time is dispatched) and a heartbeat at 0
-    and 1 s: 3 x (2 x 257 + 2) = 1548, every one: the bridge drains the bus when it closes (before, the Notifier
-    could stop with the frames of the last one or two instants unread, measured 1540 under load).
+    and 1 s, and one more at once when its mode changes to OFFBOARD: 3 x (2 x 257 + 3) = 1551, every one: the
+    bridge drains the bus when it closes (before, the Notifier could stop with the frames of the last one or two
+    instants unread, measured 1540 under load).
     """
     code, stdout, log, _, _ = sil_log
     assert code == 0
@@ -107,7 +108,7 @@ def test_can_sil_writes_a_log_whose_numbers_add_up(sil_log):
     assert (b["sent"], b["send_errors"], b["send_retries_failed"]) == (770, 0, 0)
     assert b["rejected"] == {} and b["encode_rejects"] == {} and b["link_losses"] == 0
     assert b["restarts"] == {"1": 0, "2": 0, "3": 0}
-    assert b["received"] == 1548, b["received"]
+    assert b["received"] == 1551, b["received"]
     nodes = meta["can"]["nodes"]
     assert [nd["node_id"] for nd in nodes] == [1, 2, 3]
     for nd in nodes:
@@ -140,14 +141,15 @@ def test_can_sil_log_tracks_like_the_pure_simulation(sil_log):
 @pytest.mark.slow
 def test_can_sil_can_log_is_read_by_cantools_decode_and_holds_every_frame_the_bridge_sent(sil_log, tmp_path):
     """The same run's ``--can-log run.log`` (candump's format), through ``python -m cantools decode`` with the DBC
-    ``ava can dbc`` writes: all 2318 lines decoded, none unknown. The 770 frames the bridge counted as sent are
+    ``ava can dbc`` writes: all 2321 lines decoded, none unknown. The 770 frames the bridge counted as sent are
     the log's 770 marked sent (``T``), the same IDs and bytes in the same order: 768 ATT_SETPOINTs (256 per node)
-    and the central's 2 heartbeats. The other 1548 are the nodes' (marked ``R``): per node 257 ATT_TELEM, 257
-    RATE_TELEM and 2 heartbeats, the 1548 the bridge reports received."""
+    and the central's 2 heartbeats. The other 1551 are the nodes' (marked ``R``): per node 257 ATT_TELEM, 257
+    RATE_TELEM and 3 heartbeats (at 0 and 1 s, and at once on entering OFFBOARD), the 1551 the bridge reports
+    received."""
     code, stdout, log, can_log, sent = sil_log
     assert code == 0
-    assert f"CAN log: {can_log} (2318 frames: 770 sent by the central, 1548 received)" in stdout
-    assert log.meta["can"]["can_log"] == {"path": str(can_log), "frames": 2318, "sent": 770, "received": 1548}
+    assert f"CAN log: {can_log} (2321 frames: 770 sent by the central, 1551 received)" in stdout
+    assert log.meta["can"]["can_log"] == {"path": str(can_log), "frames": 2321, "sent": 770, "received": 1551}
     dbc = tmp_path / "prototype.dbc"
     assert main(["can", "dbc", "--out", str(dbc)]) == 0
     with can_log.open() as f:
@@ -155,14 +157,14 @@ def test_can_sil_can_log_is_read_by_cantools_decode_and_holds_every_frame_the_br
                            capture_output=True, text=True, timeout=300)  # fmt: skip
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
-    assert len(lines) == 2318 and all(" :: " in ln and "Unknown frame id" not in ln for ln in lines)
+    assert len(lines) == 2321 and all(" :: " in ln and "Unknown frame id" not in ln for ln in lines)
     names = Counter(ln.split(" :: ")[1].split("(")[0] for ln in lines)
     want = {"HEARTBEAT_CENTRAL": 2}
     for n in (1, 2, 3):
-        want |= {f"ATT_SETPOINT_N{n}": 256, f"ATT_TELEM_N{n}": 257, f"RATE_TELEM_N{n}": 257, f"HEARTBEAT_N{n}": 2}
+        want |= {f"ATT_SETPOINT_N{n}": 256, f"ATT_TELEM_N{n}": 257, f"RATE_TELEM_N{n}": 257, f"HEARTBEAT_N{n}": 3}
     assert dict(names) == want
     # every frame the bridge reports as sent is in the log, in order; the log's sent frames are exactly those
     frames = [ln.split(" :: ")[0].split() for ln in lines]  # (timestamp) channel ID#DATA T|R
     logged_sent = [(int(f[2].split("#")[0], 16), bytes.fromhex(f[2].split("#")[1])) for f in frames if f[3] == "T"]
     assert len(sent) == 770 and logged_sent == sent
-    assert sum(f[3] == "R" for f in frames) == 1548 == log.meta["can"]["bridge"]["received"]
+    assert sum(f[3] == "R" for f in frames) == 1551 == log.meta["can"]["bridge"]["received"]

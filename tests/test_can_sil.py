@@ -19,7 +19,7 @@ from ava_drake.metrics import tracking_errors
 from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
 from diagrams import ExitStatus
-from hardware_interface.bridge import CanBridge, TelemetryStore
+from hardware_interface.bridge import _PER_NODE, CanBridge, TelemetryStore
 from hardware_interface.bus import FaultSpec, FaultyBus, SimClock
 from hardware_interface.codec import Codec
 from hardware_interface.ids import Health, Mode, MsgType, central_unique_id, frame_id
@@ -108,7 +108,8 @@ def telemetry_loss():
     def spy(self, context, discrete_state) -> None:
         original(self, context, discrete_state)
         x = discrete_state.get_mutable_vector(self._xd).get_value()
-        rows.append((context.get_time(), np.array(x[10::11])))  # the 11 values per node end with health
+        # per node: q(4) w(3) thrust, seq, t_last, health, mode (bridge._PER_NODE values), then the arming status
+        rows.append((context.get_time(), np.array(x[10 : _PER_NODE * ASM.n : _PER_NODE])))
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(CanBridge, "_update", spy)
@@ -627,7 +628,9 @@ def test_a_stale_link_takes_its_node_out_of_the_allocation_where_the_rest_can_fl
     hover = tetra.m_t * tetra.gravity / tetra.n
     held = np.isclose(cmd[:, k3], hover, atol=1e-9) & (t > 1.0)
     t_out = t[np.argmax(held)]
-    assert 2.1 - 2 * PERIOD <= t_out <= 2.1 + 4 * PERIOD
+    # a period earlier when the Notifier thread reads the last frames sent before 2 s only after the injector's
+    # clock (the bridge's update time) has passed 2 s, so they fall in the outage too (seen once under load: 2.0918)
+    assert 2.1 - 3 * PERIOD <= t_out <= 2.1 + 4 * PERIOD
     # level at the hover share until the node's COM_OF_LOSS_T (counted from its last setpoint, about one bridge
     # timeout before the loss was seen), then its failsafe descent's thrust at the measured v_z (0.857 of the share
     # while the others hold the platform still: measured)

@@ -88,7 +88,7 @@ def test_unknown_assembly_name(ava, tmp_path):
 def test_bad_assembly_yaml_unknown_key(ava, tmp_path):
     p = _write(tmp_path, "unk.yaml", "base: prototype\npayload:\n  mas: 1.5\n")
     proc = ava(["sim", "--assembly", str(p), "--quiet"])
-    _assert_one_line_error(proc, f"{p}: unknown key 'payload.mas'", "inertia, mass")
+    _assert_one_line_error(proc, f"{p}: unknown key 'payload.mas'", "inertia, landing_gear, mass")
 
 
 def test_bad_assembly_yaml_rank_deficient(ava, tmp_path):

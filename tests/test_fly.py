@@ -16,14 +16,17 @@ import pytest
 
 from ava_app.cli import main
 from ava_drake.params import load_assembly
+from ava_drake.scenarios import load_scenario
 from hardware_interface.codec import Codec
+from hardware_interface.fmu import MavlinkLink, encode_state, open_pty
 from hardware_interface.preflight import listen
 
 ASM = load_assembly("prototype")
 
 
 class Nodes(threading.Thread):
-    """Emulated nodes on ``channel``: heartbeats at 1 Hz (the first at once) and ATT/RATE telemetry at 256 Hz."""
+    """Emulated nodes on ``channel``: heartbeats at 1 Hz (the first at once; DISARMED, as before arming) and
+    ATT/RATE telemetry at 256 Hz."""
 
     def __init__(self, channel: str, node_ids: list[int], health: dict[int, int] | None = None, telemetry=True):  # noqa: ANN001
         super().__init__(daemon=True)
@@ -40,7 +43,7 @@ class Nodes(threading.Thread):
         while not self.stop.is_set():
             for nid in self.node_ids:
                 if k % 256 == 0:
-                    self.bus.send(self.codec.encode_heartbeat(nid, k // 256, self.health.get(nid, 0), 1))
+                    self.bus.send(self.codec.encode_heartbeat(nid, k // 256, self.health.get(nid, 0), 0))
                 if self.telemetry:
                     self.bus.send(self.codec.encode_att_telem(nid, np.eye(3), 20.0, k % 16))
                     self.bus.send(self.codec.encode_rate_telem(nid, np.zeros(3), 0, k % 256))
@@ -51,6 +54,31 @@ class Nodes(threading.Thread):
         self.stop.set()
         self.join(timeout=2.0)
         self.bus.shutdown()
+
+
+class FakeFmu(threading.Thread):
+    """A fake FMU on a pty: MAVLink v2 ODOMETRY of the resting platform at 50 Hz; ``device`` is the port's path."""
+
+    def __init__(self) -> None:
+        super().__init__(daemon=True)
+        self.pty = open_pty()
+        self.link = MavlinkLink(self.pty.master_fd, threaded=False, source_system=1, source_component=1)
+        self.device = self.pty.device
+        self.stop = threading.Event()
+        self.x = load_scenario("hover").initial_payload_state()
+
+    def run(self) -> None:
+        t0 = time.monotonic()
+        while not self.stop.is_set():
+            for m in encode_state(self.link.mav, self.x, np.zeros(3), time.monotonic() - t0, ("odometry",), "body"):
+                self.link.send(m)
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.join(timeout=2.0)
+        self.link.close()
+        self.pty.close()
 
 
 def _spy(channel: str) -> can.BusABC:
@@ -76,7 +104,8 @@ def test_no_nodes_on_the_bus_refuses_to_arm_naming_them_and_sends_nothing(capsys
     assert code == 2 and took < 5.0
     assert err == [
         f"ava: error: pre-arm failed on virtual:{ch}: no heartbeat from nodes 1 (sub1), 2 (sub2), 3 (sub3) "
-        "within 2.5 s; not armed, no setpoint sent"
+        "within 2.5 s; cannot open the FMU link: connection = '/dev/ttyACM0': cannot open the serial device (No "
+        "such file or directory); not armed, no setpoint sent"
     ]
     assert _drain(spy) == []
     spy.shutdown()
@@ -90,15 +119,18 @@ def test_check_passes_with_every_node_fit_and_names_what_fails_otherwise(capsys,
     spy = _spy(ch)
     nodes = Nodes(ch, [1, 2, 3])
     nodes.start()
+    fmu = FakeFmu()
+    fmu.start()
     try:
-        code = main(["fly", "--interface", "virtual", "--channel", ch, "--fmu", "/dev/ttyACM0", "--wait", "1.5",
+        code = main(["fly", "--interface", "virtual", "--channel", ch, "--fmu", fmu.device, "--wait", "1.5",
                      "--check"])  # fmt: skip
     finally:
         nodes.close()
+        fmu.close()
     out = capsys.readouterr().out
     assert code == 0, out
     assert out.strip().splitlines()[-1] == "pre-arm: OK"
-    assert "node 1 (sub1): heartbeat mode 1, health 0" in out
+    assert "node 1 (sub1): heartbeat mode 0, health 0" in out
     sent = [m for m in _drain(spy) if (m.arbitration_id & 0x7F) == 0]  # frames from the central (node 0)
     assert sent == []
 

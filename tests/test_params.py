@@ -330,7 +330,7 @@ def test_unknown_key_top_level(tmp_path):
 def test_unknown_key_in_payload():
     _raises(
         {"base": "prototype", "payload": {"mas": 1.5}},
-        "<dict>: unknown key 'payload.mas'; the keys allowed here are: fmu_position, inertia, mass",
+        "<dict>: unknown key 'payload.mas'; the keys allowed here are: fmu_position, inertia, landing_gear, mass",
     )
 
 
@@ -413,6 +413,8 @@ def test_builtin_scenarios_load(name):
 def test_builtin_scenario_list():
     assert builtin_scenarios() == [
         "aggressive-6d",
+        "flight-hover",
+        "flight-independent-6d",
         "hover",
         "hover-uncertain",
         "hover-wind",

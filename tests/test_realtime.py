@@ -49,7 +49,9 @@ def hardware_loop(request):  # noqa: ANN001, ANN201
     sc = load_scenario("hover")
     ava = build_diagram(
         ASM, sc, plant="can",
-        plant_options={"sil": False, "interface": "virtual", "channel": channel,
+        # the bridge without the flight supervisor: setpoints every period whether or not a node answers
+        # (with it nothing is sent before every node has acknowledged ARMED: tests/test_supervisor.py)
+        plant_options={"sil": False, "interface": "virtual", "channel": channel, "supervisor": False,
                        "state_source": FrozenFmu(P, sc.initial_payload_state())},
     )  # fmt: skip
     listener = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)

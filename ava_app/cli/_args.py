@@ -58,6 +58,14 @@ def fraction(s: str) -> float:
     return v
 
 
+def realtime_rate(s: str) -> float:
+    """argparse type: a real-time rate in (0, 1] (simulated seconds per wall second)."""
+    v = positive_float(s)
+    if v > 1:
+        raise argparse.ArgumentTypeError(f"'{s}' must be a real-time rate in (0, 1] (1: real time)")
+    return v
+
+
 def check_out(path: Path | None, suffix: str, what: str) -> None:
     """An output file ``--what`` ends in ``suffix`` and can be written; checked before any run, so that a long
     simulation is never lost to an unwritable output path."""

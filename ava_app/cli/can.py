@@ -22,10 +22,12 @@ from hardware_interface.can_timing import (
 )
 from hardware_interface.dbc import dbc_for_assembly
 from hardware_interface.ids import CONTROL_RATE_HZ, NODE_ID_MAX
+from hardware_interface.node import NodeMode
 from hardware_interface.schedule import swarmlink_load, swarmlink_max_nodes, swarmlink_messages
 
 from ..sil import parse_faults, run_sil
-from ._args import EXIT_CODES_HELP, EXIT_DIVERGED, EXIT_OK, EXIT_USAGE, fraction, positive_float
+from ..vehicle import run_vehicle
+from ._args import EXIT_CODES_HELP, EXIT_DIVERGED, EXIT_OK, EXIT_USAGE, fraction, positive_float, realtime_rate
 
 
 def add(subparsers: argparse._SubParsersAction) -> None:
@@ -62,6 +64,7 @@ def add(subparsers: argparse._SubParsersAction) -> None:
     b.set_defaults(func=run_busload)
     p.set_defaults(func=lambda args: _print_help(p))
     _add_sil(can_sub)
+    _add_vehicle(can_sub)
     _add_dbc(can_sub)
 
 
@@ -148,6 +151,56 @@ def _add_sil(can_subparsers: argparse._SubParsersAction) -> None:
     add_can_log_argument(p)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run_sil_command)
+
+
+def _add_vehicle(can_subparsers: argparse._SubParsersAction) -> None:
+    p = can_subparsers.add_parser(
+        "vehicle",
+        help="the emulated vehicle alone, in real time: PX4 nodes on a CAN bus and the FMU on a pty (for ava fly)",
+        description="The plant side of the SIL in its own process: the simulated assembly, one emulated PX4 node "
+        "per quadrotor on a python-can bus (unixdgram between processes), and the FMU writing MAVLink ODOMETRY to a "
+        "pty. ava fly flies it as it would the aircraft. SIGTERM/SIGINT end it (the log is written); SIGUSR1 makes "
+        "the FMU go silent, SIGUSR2 speak again.",
+    )
+    p.add_argument("--assembly", default="prototype")
+    p.add_argument("--scenario", default="flight-independent-6d", help="its initial state and ground")
+    p.add_argument("--interface", default="unixdgram", help="python-can interface (default unixdgram)")
+    p.add_argument("--channel", required=True, help="the bus's channel (ava fly uses the same)")
+    p.add_argument("--duration", type=positive_float, default=120.0, help="s of real time at most (default 120)")
+    p.add_argument("--fmu-device-file", type=Path, required=True, metavar="FILE",
+                   help="write the FMU pty's device path here once running (give it to ava fly --fmu)")  # fmt: skip
+    p.add_argument("--armed", action="store_true", help="nodes start ARMED (default: DISARMED, on the ground)")
+    p.add_argument("--realtime-rate", type=realtime_rate, default=1.0, metavar="R",
+                   help="simulated s per wall s, (0, 1] (default 1: real time); give ava fly the same")  # fmt: skip
+    p.add_argument("--until-disarmed", action="store_true",
+                   help="stop once every node, having been armed, reports DISARMED again")  # fmt: skip
+    p.add_argument("--log", type=Path, metavar="OUT.npz", help="the true state, node modes and thrust")
+    p.set_defaults(func=run_vehicle_command)
+
+
+def run_vehicle_command(args: argparse.Namespace) -> int:
+    """``ava can vehicle``: run until --duration or a stop signal; exit 0."""
+    if args.log is not None and args.log.suffix != ".npz":
+        raise AvaInputError(f"--log {args.log}: the vehicle log is an .npz file")
+    asm = load_assembly(args.assembly)
+    sc = load_scenario(args.scenario)
+    r = run_vehicle(
+        asm, sc, interface=args.interface, channel=args.channel, duration=args.duration,
+        fmu_device_file=args.fmu_device_file, log_path=args.log,
+        initial_mode=NodeMode.ARMED if args.armed else NodeMode.DISARMED, realtime_rate=args.realtime_rate,
+        until_disarmed=args.until_disarmed,
+    )  # fmt: skip
+    tm = r.timing
+    print(f"vehicle {asm.name}: ran {r.t[-1] if len(r.t) else 0.0:.2f} s, stopped by {r.stopped_by}; "
+          f"lateness p50/p99/max {tm['lateness_p50_ms']:.3f}/{tm['lateness_p99_ms']:.3f}/"
+          f"{tm['lateness_max_ms']:.3f} ms, "
+          f"periods late {tm['periods_late']}, work share p50/p99 {tm['work_share_p50']:.0%}/"
+          f"{tm['work_share_p99']:.0%}")  # fmt: skip
+    for i, changes in enumerate(r.mode_changes):
+        print(f"  node {asm.subs[i].node_id}: {changes}")
+    if args.log is not None:
+        print(f"log: {args.log}")
+    return EXIT_OK
 
 
 def add_can_log_argument(parser: argparse.ArgumentParser) -> None:

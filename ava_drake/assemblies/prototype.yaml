@@ -12,6 +12,27 @@ payload:
   # Assumed: carbon star frame of 1.5 kg reaching the joints at 0.45 m, roughly a thin
   # disc of radius 0.45 m with the avionics at the centre (m r^2/4, m r^2/2, rounded).
   inertia: [0.076, 0.076, 0.152]    # kg m^2, principal moments about the payload COM, payload frame
+  # The landing gear (ava_drake.systems.ground): point feet on penalty springs, used when a scenario sets
+  # envelope.ground_contact. Assumed throughout (the paper shows and rates no gear):
+  landing_gear:
+    # Three feet 0.15 m below the payload COM (the origin of F2; the joints sit in its plane, so the AVA COM
+    # is at the same height) at r = 0.25 m, 60 deg off the arms (between the quadrotors, inside their rotor
+    # discs' shadow): the COM's 0.15 m above a 0.25 m-radius triangle tips only past about 40 deg.
+    feet:                           # m, payload frame F2, from the payload COM
+      - [0.125, 0.216506, -0.15]
+      - [-0.25, 0.0, -0.15]
+      - [0.125, -0.216506, -0.15]
+    # Carbon/plastic legs of this class deflect millimetres: at rest each foot holds m_t g / 3 = 20.4 N, so
+    # 10 kN/m sinks 2.0 mm. Vertical mode sqrt(3 k / m_t) = 69 rad/s (11 Hz): 0.135 rad per 1/512 s RK3 step,
+    # well inside its stability region, so contact costs no smaller steps.
+    stiffness: 10000.0              # N/m, per foot
+    # zeta = 3 c / (2 sqrt(3 k m_t)) = 0.69 for the vertical mode: a touchdown bounces little.
+    damping: 200.0                  # N s/m, per foot
+    friction: 0.5                   # Coulomb coefficient, rubber foot on concrete or grass (assumed, 0.4-0.8)
+    # Below this sliding speed friction grows linearly (regularised Coulomb): at rest its slope
+    # mu m_t g / v / m_t = 98 /s is 0.19 per RK3 step; the slip creep under a 1 N side force is
+    # 1 N x 0.05 m/s / (0.5 x 61 N) = 1.6 mm/s.
+    slip_speed: 0.05                # m/s
 
 sub_aircraft_defaults:
   mass: 1.58                        # kg, Table 1

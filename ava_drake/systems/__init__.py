@@ -2,6 +2,7 @@
 
 from .allocator import PseudoInverseAllocator
 from .disturbance import DisturbanceSource
+from .ground import GroundContact
 from .joint_stops import JointStops
 from .motors import MotorDynamics
 from .plant import PayloadDynamics, SubAircraftAttitudeDynamics
@@ -20,6 +21,7 @@ __all__ = [
     "ReferenceSource",
     "DisturbanceSource",
     "JointStops",
+    "GroundContact",
     "MotorDynamics",
     "PayloadStateSensor",
     "FlightRecorder",

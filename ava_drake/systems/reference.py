@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from ..state import REFERENCE_SIZE
-from ..trajectories import Trajectory
+from ..trajectories import FlightPlan, Trajectory
 
 
 class ReferenceSource(LeafSystem):
-    """Outputs the desired payload motion of a :class:`~ava_drake.trajectories.Trajectory`.
+    """Outputs the desired payload motion of a :class:`~ava_drake.trajectories.Trajectory` or ``FlightPlan``.
 
     .. pydrake_system::
 
@@ -26,11 +25,11 @@ class ReferenceSource(LeafSystem):
         Depends on time only.
     """
 
-    def __init__(self, trajectory: Trajectory):
+    def __init__(self, trajectory: Trajectory | FlightPlan):
         super().__init__()
         self.trajectory = trajectory
         # a setpoint (no axis moves) is computed once and cached for the whole run
-        constant = not (np.any(trajectory.position_axes.amplitude) or np.any(trajectory.rpy.amplitude))
+        constant = trajectory.constant
         self.DeclareVectorOutputPort(
             "reference",
             REFERENCE_SIZE,

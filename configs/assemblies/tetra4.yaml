@@ -9,6 +9,14 @@ description: Four F450 quadrotors at the vertices of a tetrahedron (tolerates lo
 payload:
   mass: 2.5                         # kg, assumed: platform plus a 1 m cube-diagonal space frame
   inertia: [0.30, 0.30, 0.30]       # kg m^2, assumed
+  # Assumed: the prototype's gear would stand above the two lower quadrotors (joints 0.5 m below the payload
+  # COM); this frame's feet reach 0.3 m below them (past an F450's rotor plane and legs), under its corners.
+  landing_gear:
+    feet:                           # m, payload frame F2, from the payload COM
+      - [0.5, 0.5, -0.8]
+      - [-0.5, 0.5, -0.8]
+      - [-0.5, -0.5, -0.8]
+      - [0.5, -0.5, -0.8]
 sub_aircraft_defaults:
   # Designed to tolerate losing any one vehicle: with the prototype's 20 % torque reserve the three left cannot
   # carry it (control margin after a loss below 0); 15 % keeps that margin positive (ava faults).

@@ -139,10 +139,15 @@ class FmuEncoder(LeafSystem):
         self.sent: dict[str, int] = {}
         self.skipped_nonfinite = 0
         self.send_failed = 0
+        self.silent = False  # True: write nothing (an FMU that went quiet: the central's FMU-loss failsafe test)
+        self.silenced = 0  # publish events skipped while silent
         self._in = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
         self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
 
     def _publish(self, context) -> None:
+        if self.silent:
+            self.silenced += 1
+            return
         x = np.asarray(self._in.Eval(context), dtype=float)
         if not np.all(np.isfinite(x)) or np.linalg.norm(x[3:7]) < 1e-6:
             self.skipped_nonfinite += 1
@@ -157,4 +162,9 @@ class FmuEncoder(LeafSystem):
                 self.send_failed += 1
 
     def stats(self) -> dict:
-        return {"sent": dict(self.sent), "skipped_nonfinite": self.skipped_nonfinite, "send_failed": self.send_failed}
+        return {
+            "sent": dict(self.sent),
+            "skipped_nonfinite": self.skipped_nonfinite,
+            "send_failed": self.send_failed,
+            "silenced": self.silenced,
+        }
