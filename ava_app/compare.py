@@ -71,7 +71,7 @@ def compare(
     scenarios: list[str] | tuple[str, ...] = DEFAULT_SCENARIOS,
     seeds: int = 1,
     out: str | Path = "out/compare",
-    controllers: tuple[str, ...] = ("tlc", "mpc"),
+    controllers: tuple[str, ...] = ("tlc", "mpc", "mpc-of"),
     duration: float | None = None,
     progress: Callable[[str], None] | None = None,  # called after each run with its label
     write_logs: bool = True,
@@ -143,10 +143,50 @@ def _fmt(mean: float, std: float, n: int, fmt: str) -> str:
 
 
 _HEADER = " ".join(
-    """Seeds offset the disturbance and noise seeds; a scenario with neither runs once. Both controllers
-    fly the same plant, initial state, reference, disturbance and noise, and command the same allocator.
+    """Seeds offset the disturbance and noise seeds; a scenario with neither runs once. Every controller
+    flies the same plant, initial state, reference, disturbance and noise, and commands the same allocator.
     'steady' is from 10 s (or half of a shorter run). Mean ± standard deviation over seeds.""".split()
 )
+
+# Where each side's numbers come from (none was tuned on an uncertainty scenario)
+TUNING = (
+    "- **tlc**: the paper's gains (`ava_drake/assemblies/prototype.yaml`: ω_1..ω_4, the PD-spectral "
+    "placement of Section 3), with integral limits sized from the load and COM error they must hold "
+    "(the arithmetic is in that file).",
+    "- **mpc**: weights derived from the TLC's loop bandwidths (`mpc/mpc.yaml`: position loop at "
+    "1.5 rad/s, attitude loop at 4.5 rad/s, ζ = 1, an LQR argument written out there), checked on "
+    "independent-6d (nominal).",
+    "- **mpc-of**: the same weights; its disturbance estimate's bandwidth (`disturbance_bandwidth` in "
+    "`mpc/mpc.yaml`) chosen on hover (nominal).",
+)
+
+
+def findings(stats: dict[str, dict[str, tuple[float, float, int]]], uncertain: bool) -> list[str]:
+    """Per MPC beside the TLC: its error ratios to the TLC's and whether the paper's finding holds."""
+    lines = []
+    for c in [c for c in stats if c != "tlc"]:
+        if "tlc" not in stats:
+            break
+        r = {k: stats[c][k][0] / stats["tlc"][k][0] if stats["tlc"][k][0] > 0 else float("nan") for k in RATIO_KEYS}
+        larger = r["pos_rms_m"] > 1.05 and r["att_rms_deg"] > 1.05
+        smaller = r["pos_rms_m"] < 0.95 and r["att_rms_deg"] < 0.95
+        verdict = "larger than" if larger else "smaller than" if smaller else "mixed relative to"
+        text = (
+            f"**{c}**: RMS position error {r['pos_rms_m']:.2f}× and RMS attitude error {r['att_rms_deg']:.2f}× "
+            f"the TLC's over the run ({r['pos_rms_steady_m']:.2f}× and {r['att_rms_steady_deg']:.2f}× steady): "
+            f"its errors are **{verdict}** the TLC's here."
+        )
+        if uncertain:
+            held = "holds" if larger else "does not hold"
+            text += f" The paper's finding (the MPC's errors are larger under modelling uncertainty) **{held}** against {c}."
+        else:
+            within = max(r["pos_rms_m"], r["att_rms_deg"]) <= 1.25
+            text += f" Nominal competence (both within 1.25× of the TLC): **{'yes' if within else 'no'}**."
+        lines += [text, ""]
+    return lines
+
+
+RATIO_KEYS = ("pos_rms_m", "att_rms_deg", "pos_rms_steady_m", "att_rms_steady_deg")
 
 
 def _write_report(
@@ -164,42 +204,30 @@ def _write_report(
         f"Assembly `{assembly.name}` (n = {assembly.n}); controllers {', '.join(controllers)}; "
         f"up to {seeds} seed(s) per scenario. " + _HEADER,
         "",
+        "Where each controller's numbers come from (nothing was tuned on the uncertainty scenarios):",
+        "",
+        *TUNING,
+        "",
     ]
+    others = [c for c in controllers if c != "tlc"] if "tlc" in controllers else []
     for sc in scenarios:
         lines += [f"## {sc.name}", "", sc.description, ""]
         stats = {c: aggregate(rows, sc.name, c) for c in controllers}
-        lines.append(
-            "| metric | " + " | ".join(controllers) + (" | MPC / TLC |" if {"tlc", "mpc"} <= set(controllers) else " |")
-        )
-        lines.append("|---" * (len(controllers) + 1 + ({"tlc", "mpc"} <= set(controllers))) + "|")
+        lines.append("| metric | " + " | ".join(controllers) + " |" + "".join(f" {c} / tlc |" for c in others))
+        lines.append("|---" * (len(controllers) + 1 + len(others)) + "|")
         for key, label, fmt in METRICS:
             cells = [_fmt(*stats[c][key], fmt) for c in controllers]
-            ratio = ""
-            if {"tlc", "mpc"} <= set(controllers) and fmt != "d":
-                a, b = stats["mpc"][key][0], stats["tlc"][key][0]
-                ratio = f"{a / b:.2f}" if b > 0 else "—"
-            extra = f" {ratio} |" if {"tlc", "mpc"} <= set(controllers) else ""
-            lines.append(f"| {label} | " + " | ".join(cells) + " |" + extra)
+            ratios = ""
+            for c in others:
+                a, b = stats[c][key][0], stats["tlc"][key][0]
+                ratios += f" {a / b:.2f} |" if fmt != "d" and b > 0 else " — |"
+            lines.append(f"| {label} | " + " | ".join(cells) + " |" + ratios)
         statuses = {
             c: sorted({r["status"] for r in rows if r["scenario"] == sc.name and r["controller"] == c})
             for c in controllers
         }
         lines += ["", "Run status: " + "; ".join(f"{c}: {', '.join(s)}" for c, s in statuses.items()), ""]
-        if {"tlc", "mpc"} <= set(controllers):
-            rp = stats["mpc"]["pos_rms_m"][0] / stats["tlc"]["pos_rms_m"][0]
-            ra = stats["mpc"]["att_rms_deg"][0] / stats["tlc"]["att_rms_deg"][0]
-            verdict = (
-                "larger than"
-                if rp > 1.05 and ra > 1.05
-                else "smaller than"
-                if rp < 0.95 and ra < 0.95
-                else "mixed relative to"
-            )
-            lines += [
-                f"Over the whole run the MPC's RMS position error is {rp:.2f}× and its RMS attitude error {ra:.2f}× "
-                f"the TLC's: the MPC's errors are **{verdict}** the TLC's here.",
-                "",
-            ]
+        lines += findings(stats, sc.uncertain)
         for fig in figures.get(sc.name, []):
             lines.append(f"![{fig}](figures/{fig})")
         lines.append("")

@@ -91,6 +91,16 @@ class Scenario:
             return assembly.with_added_mass(self.added_mass, self.added_mass_offset, self.added_inertia)
         return assembly
 
+    @property
+    def uncertain(self) -> bool:
+        """The controllers' model differs from the plant (added mass, mis-scaled model, COM error)."""
+        return (
+            self.added_mass > 0
+            or self.model_mass_scale != 1.0
+            or self.model_inertia_scale != 1.0
+            or bool(np.any(self.model_com_offset))
+        )
+
     def controller_assembly(self, assembly: Assembly) -> Assembly:
         """The assembly as the controller believes it (the nominal one, possibly mis-scaled)."""
         if self.model_mass_scale == 1.0 and self.model_inertia_scale == 1.0 and not np.any(self.model_com_offset):

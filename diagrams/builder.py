@@ -16,7 +16,7 @@ is never copied.
 
 Controller factory contract: ``factory(controller_assembly, scenario) -> LeafSystem`` with
 input ports ``payload_state`` (13) and ``reference`` (19), output ports ``wrench_command``
-(6, F1) and ``controller_statistics`` (9, ``ava_drake.systems.statistics``), and a ``period``
+(6, F1) and ``controller_statistics`` (10, ``ava_drake.systems.statistics``), and a ``period``
 attribute (s), at which the statistics are logged.
 
 Plant factory contract: ``factory(builder, plant_assembly, scenario) -> PlantPorts``: it
@@ -55,15 +55,25 @@ from .multibody_plant import add_multibody_plant
 from .plants import PlantPorts, add_simulated_plant
 
 
-def _tlc_factory(asm: Assembly, scenario: Scenario) -> LeafSystem:
+def _tlc_factory(asm: Assembly, scenario: Scenario, **options: object) -> LeafSystem:
+    if options:
+        raise AvaInputError(f"the TLC takes no controller options (got {', '.join(sorted(options))})")
     return TlcController(asm)
 
 
-def _mpc_factory(asm: Assembly, scenario: Scenario) -> LeafSystem:
-    return MpcController(asm, scenario.trajectory)
+def _mpc_factory(asm: Assembly, scenario: Scenario, **options: object) -> LeafSystem:
+    return MpcController(asm, scenario.trajectory, **options)
 
 
-CONTROLLERS: dict[str, Callable[[Assembly, Scenario], LeafSystem]] = {"tlc": _tlc_factory, "mpc": _mpc_factory}
+def _mpc_of_factory(asm: Assembly, scenario: Scenario, **options: object) -> LeafSystem:
+    return MpcController(asm, scenario.trajectory, offset_free=True, **options)
+
+
+CONTROLLERS: dict[str, Callable[..., LeafSystem]] = {
+    "tlc": _tlc_factory,  # the paper's geometric TLC
+    "mpc": _mpc_factory,  # the paper's plain LTV-MPC (no integral action)
+    "mpc-of": _mpc_of_factory,  # the LTV-MPC with a disturbance estimate and steady-state target: offset-free
+}
 
 
 PLANTS: dict[str, Callable[..., PlantPorts]] = {
@@ -143,12 +153,14 @@ def build_diagram(
     visualizer_period: float = 1.0 / 32.0,
     plant_options: dict[str, object] | None = None,
     allocator: str = "pinv",
+    controller_options: dict[str, object] | None = None,
 ) -> AvaDiagram:
     """Build the closed loop for ``assembly`` flying ``scenario``.
 
     ``controller``: a key of :data:`CONTROLLERS` (``"tlc"``). ``plant``: a key of
     :data:`PLANTS` (``"sim"``). ``meshcat``: a ``pydrake.geometry.Meshcat`` to draw in,
-    or None. The plant flies ``scenario.plant_assembly(assembly)``; the controller and
+    or None. ``controller_options``: keyword arguments of the controller's factory (the MPCs':
+    ``compute_delay``). The plant flies ``scenario.plant_assembly(assembly)``; the controller and
     allocator use ``scenario.controller_assembly(assembly)`` (model uncertainty).
     ``log_period`` defaults to the sub-aircraft rate-loop period, so the log holds every
     value the PX4 loop applied.
@@ -164,14 +176,21 @@ def build_diagram(
     builder = DiagramBuilder()
     ports = PLANTS[plant](builder, plant_asm, scenario, **(plant_options or {}))
 
-    ref = builder.AddNamedSystem("reference", ReferenceSource(scenario.trajectory))
+    ctrl = builder.AddNamedSystem(
+        f"{controller}_controller", CONTROLLERS[controller](ctrl_asm, scenario, **(controller_options or {}))
+    )
+    # a predictive controller declares the future it needs; the reference source samples it (reference_preview)
+    ref = builder.AddNamedSystem(
+        "reference", ReferenceSource(scenario.trajectory, preview_offsets=getattr(ctrl, "preview_offsets", None))
+    )
+    if ctrl.HasInputPort("reference_preview"):
+        builder.Connect(ref.GetOutputPort("reference_preview"), ctrl.GetInputPort("reference_preview"))
     sensor = None
     measured = ports.payload_state
     if scenario.noise.active:
         sensor = builder.AddNamedSystem("payload_state_sensor", PayloadStateSensor(scenario.noise))
         builder.Connect(ports.payload_state, sensor.GetInputPort("payload_state"))
         measured = sensor.GetOutputPort("payload_state_measured")
-    ctrl = builder.AddNamedSystem(f"{controller}_controller", CONTROLLERS[controller](ctrl_asm, scenario))
     alloc = builder.AddNamedSystem("allocator", ALLOCATORS[allocator](ctrl_asm))
     builder.Connect(measured, ctrl.GetInputPort("payload_state"))
     reference = ref.GetOutputPort("reference")

@@ -234,6 +234,7 @@ def run_simulation(
     chunk: float = 0.5,
     plant_options: dict | None = None,
     allocator: str = "pinv",
+    controller_options: dict | None = None,
 ) -> SimResult:
     """Build and run the closed loop; never raises for a diverging run (see ``status``).
 
@@ -243,7 +244,14 @@ def run_simulation(
     if duration is not None:
         scenario = scenario.with_duration(duration)
     ava = build_diagram(
-        assembly, scenario, controller, plant, meshcat, plant_options=plant_options, allocator=allocator
+        assembly,
+        scenario,
+        controller,
+        plant,
+        meshcat,
+        plant_options=plant_options,
+        allocator=allocator,
+        controller_options=controller_options,
     )
     try:
         return run_diagram(ava, config or simulator_config(realtime_rate), progress, chunk)

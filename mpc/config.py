@@ -29,6 +29,10 @@ class MpcConfig:
     q_rate: float
     osqp_max_iter: int
     osqp_eps: float
+    # offset-free MPC (``mpc-of``) only
+    disturbance_bandwidth: float = 1.0  # rad/s, of the force and torque estimate (first order, per axis)
+    disturbance_force_max: float = 0.5  # × m_t g, per axis: the estimate's force is clipped to this
+    disturbance_torque_max: float = 0.5  # × m_t g × the farthest joint's arm (N·m), per axis
 
 
 def load_mpc_config(spec: str | Path | dict[str, Any] | None = None) -> MpcConfig:
@@ -54,6 +58,9 @@ def load_mpc_config(spec: str | Path | dict[str, Any] | None = None) -> MpcConfi
         q_rate=r.number("q_rate", nonneg=True),
         osqp_max_iter=int(max_iter),
         osqp_eps=r.number("osqp_eps", positive=True),
+        disturbance_bandwidth=r.number("disturbance_bandwidth", 1.0, positive=True, unit="rad/s"),
+        disturbance_force_max=r.number("disturbance_force_max", 0.5, positive=True, unit="x m_t g"),
+        disturbance_torque_max=r.number("disturbance_torque_max", 0.5, positive=True, unit="x m_t g x arm"),
     )
     r.finish()
     if cfg.dt < cfg.period:

@@ -12,8 +12,12 @@ error-state linearisation the MPC needs:
 - state ``x = (p, v, R, w)`` (18 numbers: R row-major); error state
   ``δx = (δp, δv, δθ, δw)`` (12) with ``R = R̄ exp(δθ^)`` — attitude as an error state on
   SO(3), never Euler angles;
-- ``linearize(x0, U)``: the nominal rollout from x0 under the input sequence U and, for each
+- ``linearize(x0, U, d)``: the nominal rollout from x0 under the input sequence U and, for each
   stage, ``δx_{k+1} = A_k δx_k + B_k δu_k`` (CasADi Jacobians at δ = 0), in one call.
+
+``d = (d_f_W, d_tau_P)`` (N, N·m) is an additive force (world) and torque (payload frame)
+disturbance, held over the horizon: the offset-free MPC's estimate (0 for the plain MPC). It is a
+parameter of the CasADi functions, so it changes neither the functions nor the QP's sparsity.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from ava_drake.params import Assembly
 from ava_drake.rotations import cayley_casadi as _cayley
 from ava_drake.rotations import hat_casadi as _hat
 
-NX, NDX, NU = 18, 12, 6
+NX, NDX, NU, ND = 18, 12, 6, 6
 
 
 class PayloadModel:
@@ -39,30 +43,23 @@ class PayloadModel:
         ops = eom.CasadiOps()
         m_t, M_t, M_t_inv, g = assembly.m_t, ca.DM(assembly.M_t), ca.DM(assembly.M_t_inv), assembly.gravity
 
-        def accel(R, w, u):
-            return eom.payload_accelerations(m_t, M_t, M_t_inv, g, R, w, u[0:3], u[3:6], ops=ops)
-
+        self._accel = lambda R, w, u, d: eom.payload_accelerations(  # noqa: E731
+            m_t, M_t, M_t_inv, g, R, w, u[0:3], u[3:6], d[0:3], d[3:6], ops=ops
+        )
         x = ca.SX.sym("x", NX)
         u = ca.SX.sym("u", NU)
+        d = ca.SX.sym("d", ND)
         p, v, R, w = x[0:3], x[3:6], ca.reshape(x[6:15], 3, 3).T, x[15:18]
-        _, alpha0 = accel(R, w, u)
-        w_mid = w + 0.5 * dt * alpha0
-        R_mid = ca.mtimes(R, _cayley(0.5 * dt * w_mid))
-        a_mid, alpha_mid = accel(R_mid, w_mid, u)
-        w_next = w + dt * alpha_mid
-        R_next = ca.mtimes(R, _cayley(dt * w_mid))
-        v_next = v + dt * a_mid
-        p_next = p + dt * v + 0.5 * dt * dt * a_mid
-        x_next = ca.vertcat(p_next, v_next, ca.reshape(R_next.T, 9, 1), w_next)
-        self.step = ca.Function("step", [x, u], [x_next])
+        self.step_d = self.make_step(dt)  # one step under the disturbance d
+        self.step = ca.Function("step", [x, u], [self.step_d(x, u, ca.DM.zeros(ND))])  # undisturbed
 
         # error-state Jacobians at the nominal (x, u)
         dx = ca.SX.sym("dx", NDX)
         du = ca.SX.sym("du", NU)
         R_pert = ca.mtimes(R, ca.DM.eye(3) + _hat(dx[6:9]))  # first order in δθ: enough for the Jacobian
         x_pert = ca.vertcat(p + dx[0:3], v + dx[3:6], ca.reshape(R_pert.T, 9, 1), w + dx[9:12])
-        xn_pert = self.step(x_pert, u + du)
-        xn = self.step(x, u)
+        xn_pert = self.step_d(x_pert, u + du, d)
+        xn = self.step_d(x, u, d)
         Rn_pert = ca.reshape(xn_pert[6:15], 3, 3).T
         Rn = ca.reshape(xn[6:15], 3, 3).T
         S = ca.mtimes(Rn.T, Rn_pert)
@@ -70,7 +67,7 @@ class PayloadModel:
         g_err = ca.vertcat(xn_pert[0:3] - xn[0:3], xn_pert[3:6] - xn[3:6], dth, xn_pert[15:18] - xn[15:18])
         A = ca.substitute(ca.jacobian(g_err, dx), ca.vertcat(dx, du), ca.DM.zeros(NDX + NU))
         B = ca.substitute(ca.jacobian(g_err, du), ca.vertcat(dx, du), ca.DM.zeros(NDX + NU))
-        stage = ca.Function("stage", [x, u], [xn, A, B])
+        stage = ca.Function("stage", [x, u, d], [xn, A, B])
         # structural non-zeros of A_k and B_k (the same at every stage): the QP's fixed pattern
         self.A_mask = np.array(ca.DM(A.sparsity(), 1)).astype(bool)
         self.B_mask = np.array(ca.DM(B.sparsity(), 1)).astype(bool)
@@ -81,18 +78,40 @@ class PayloadModel:
         xs, As, Bs = [x0], [], []
         xk = x0
         for k in range(horizon):
-            xk, Ak, Bk = stage(xk, U[:, k])
+            xk, Ak, Bk = stage(xk, U[:, k], d)
             xs.append(xk)
             As.append(Ak)
             Bs.append(Bk)
         # one flat output: a single conversion to numpy (DM.full() costs ~65 ns per element)
         flat = ca.densify(ca.vertcat(ca.vec(ca.horzcat(*xs)), ca.vec(ca.horzcat(*As)), ca.vec(ca.horzcat(*Bs))))
-        self._lin = ca.Function("linearize", [x0, U], [flat])
+        self._lin = ca.Function("linearize", [x0, U, d], [flat])
+        self._zero_d = np.zeros(ND)
 
-    def linearize(self, x0: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Nominal states X [N+1, 18], A [N, 12, 12], B [N, 12, 6] for inputs U [N, 6]."""
+    def make_step(self, dt: float) -> ca.Function:
+        """The discrete step ``x⁺ = step(x, u, d)`` over ``dt`` (s), wrench and disturbance held: the scheme
+        above (the MPC predicts with it at its ``dt``; the offset-free estimator at the update period)."""
+        x = ca.SX.sym("x", NX)
+        u = ca.SX.sym("u", NU)
+        d = ca.SX.sym("d", ND)
+        p, v, R, w = x[0:3], x[3:6], ca.reshape(x[6:15], 3, 3).T, x[15:18]
+        _, alpha0 = self._accel(R, w, u, d)
+        w_mid = w + 0.5 * dt * alpha0
+        R_mid = ca.mtimes(R, _cayley(0.5 * dt * w_mid))
+        a_mid, alpha_mid = self._accel(R_mid, w_mid, u, d)
+        w_next = w + dt * alpha_mid
+        R_next = ca.mtimes(R, _cayley(dt * w_mid))
+        v_next = v + dt * a_mid
+        p_next = p + dt * v + 0.5 * dt * dt * a_mid
+        x_next = ca.vertcat(p_next, v_next, ca.reshape(R_next.T, 9, 1), w_next)
+        return ca.Function("step", [x, u, d], [x_next])
+
+    def linearize(
+        self, x0: np.ndarray, U: np.ndarray, d: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nominal states X [N+1, 18], A [N, 12, 12], B [N, 12, 6] for inputs U [N, 6] under the disturbance
+        d (6: N in the world frame, N·m in the payload frame; None: none)."""
         N = self.N
-        flat = np.array(self._lin(x0, U.T).nonzeros())
+        flat = np.array(self._lin(x0, U.T, self._zero_d if d is None else d).nonzeros())
         nX, nA = NX * (N + 1), NDX * NDX * N
         X = flat[:nX].reshape(N + 1, NX)  # column-major vec of [18, N+1] = rows of X
         A = flat[nX : nX + nA].reshape(N * NDX, NDX).reshape(N, NDX, NDX).transpose(0, 2, 1)

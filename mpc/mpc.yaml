@@ -21,3 +21,11 @@ q_att: 410.0625           # rad^-2:       w^4 r, w = 4.5 rad/s
 q_rate: 40.5              # (rad/s)^-2:   2 w^2 r
 osqp_max_iter: 400
 osqp_eps: 1.0e-4
+# Offset-free MPC (controller "mpc-of") only: a force/torque disturbance estimate from the one-step
+# prediction error of the velocity and angular rate, a first-order filter per axis. Its bandwidth sits
+# below the position loop's 1.5 rad/s, so the estimate is the slow part of what the model misses (mass,
+# COM, steady wind), and the velocity noise it integrates stays small; chosen on hover (nominal), not on
+# the uncertainty scenarios.
+disturbance_bandwidth: 1.0      # rad/s
+disturbance_force_max: 0.5      # x m_t g: the estimate's force is clipped per axis to half the weight
+disturbance_torque_max: 0.5     # x m_t g x the farthest joint's arm: the estimate's torque, per axis

@@ -57,7 +57,7 @@ class TlcController(LeafSystem):
     Output ports:
       - ``wrench_command`` (6): u_0d = (F_0d in N, tau_0d in N·m), both in F1, held between updates.
       - ``angular_velocity_command`` (3): w_0d, rad/s, F1 (computed from the held state and inputs).
-      - ``controller_statistics`` (9): periodic updates so far and the wall time (s) of the latest
+      - ``controller_statistics`` (10): periodic updates so far and the wall time (s) of the latest
         (``ava_drake.systems.statistics``; no QP, so its QP fields are 0).
 
     State (discrete, in the Context): the held wrench, ∫e_R (rad·s), ∫e_p (m·s); the statistics.
