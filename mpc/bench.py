@@ -41,14 +41,13 @@ def step_times(
         "horizon": cfg.horizon,
         "dt_s": cfg.dt,
         "period_s": cfg.period,
-        "variables": ctrl.qp.nz,
-        "constraints": ctrl.qp.m,
-        "nnz_P": int(ctrl.qp.P.n_entries),
-        "nnz_A": int(ctrl.qp.A.n_entries),
+        **ctrl.qp.problem_size(),  # variables, constraints, nnz_P, nnz_A of what the solver is given
+        "qp_solver": cfg.qp_solver,
         "setup_s": setup,
         "step_median_ms": float(np.median(st)),
         "step_p99_ms": float(np.percentile(st, 99)),
         "phase_median_ms": {k: float(np.median(np.array(v[w:]) * 1e3)) for k, v in stepper.phase_times.items()},
         "osqp_iterations_median": float(np.median(stepper.iterations[w:])),
-        "fallbacks": stepper.fallbacks,
+        "fallbacks": stepper.fallbacks,  # over every step, the warm-up ones included
+        "total_steps": len(ts),
     }

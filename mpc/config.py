@@ -10,6 +10,7 @@ from ava_drake.config_io import Reader, read_yaml
 from ava_drake.errors import AvaInputError
 
 DEFAULT = Path(__file__).with_name("mpc.yaml")
+QP_SOLVERS = ("daqp", "osqp")
 
 
 class MpcConfigError(AvaInputError):
@@ -27,8 +28,10 @@ class MpcConfig:
     q_vel: float
     q_att: float
     q_rate: float
-    osqp_max_iter: int
+    osqp_max_iter: int  # the QP solver's iteration limit (OSQP's max_iter; DAQP's iter_limit over a step's rounds)
     osqp_eps: float
+    qp_solver: str = "osqp"  # "daqp": condensed QP, dual active set (mpc/dense_qp.py); "osqp": sparse QP (mpc/qp.py)
+    daqp_screen_margin: float = 3.0  # N: thrust rows with less slack at the nominal are handed to DAQP
 
 
 def load_mpc_config(spec: str | Path | dict[str, Any] | None = None) -> MpcConfig:
@@ -54,8 +57,12 @@ def load_mpc_config(spec: str | Path | dict[str, Any] | None = None) -> MpcConfi
         q_rate=r.number("q_rate", nonneg=True),
         osqp_max_iter=int(max_iter),
         osqp_eps=r.number("osqp_eps", positive=True),
+        qp_solver=str(r.raw("qp_solver", "osqp")),
+        daqp_screen_margin=r.number("daqp_screen_margin", 3.0, nonneg=True, unit="N"),
     )
     r.finish()
+    if cfg.qp_solver not in QP_SOLVERS:
+        raise r.err("qp_solver", cfg.qp_solver, f"must be one of {', '.join(QP_SOLVERS)}")
     if cfg.dt < cfg.period:
         raise r.err("dt", cfg.dt, f"the prediction step must be at least the update period {cfg.period} s")
     return cfg

@@ -27,6 +27,7 @@ from ava_drake.systems.statistics import (
 from ava_drake.trajectories import Trajectory
 
 from .config import MpcConfig, load_mpc_config
+from .dense_qp import CondensedMpcQp
 from .model import NDX, NU, PayloadModel
 from .qp import LtvMpcQp, QpStart, SolveInfo
 
@@ -91,19 +92,27 @@ class MpcController(LeafSystem):
         self.N = N = cfg.horizon
         self._m_t, self._M_t, self._g = assembly.m_t, assembly.M_t.copy(), assembly.gravity
         self._Tmin, self._Tmax = assembly.planned_thrust_min.copy(), assembly.planned_thrust_max.copy()
-        self.qp = LtvMpcQp(
-            N,
-            assembly.n,
-            assembly.N_pinv,
-            np.array([s.cone_half_angle for s in assembly.subs]),
-            assembly.planned_thrust_max,
-            warm_start=warm_start,
-            max_iter=cfg.osqp_max_iter,
-            eps=cfg.osqp_eps,
-            constraint_stages=cfg.constraint_stages,
-            A_mask=self.model.A_mask,
-            B_mask=self.model.B_mask,
-        )
+        qp_args = (N, assembly.n, assembly.N_pinv, np.array([s.cone_half_angle for s in assembly.subs]))
+        if cfg.qp_solver == "daqp":
+            self.qp = CondensedMpcQp(
+                *qp_args,
+                assembly.planned_thrust_max,
+                warm_start=warm_start,
+                max_iter=cfg.osqp_max_iter,
+                constraint_stages=cfg.constraint_stages,
+                screen_margin=cfg.daqp_screen_margin,
+            )
+        else:
+            self.qp = LtvMpcQp(
+                *qp_args,
+                assembly.planned_thrust_max,
+                warm_start=warm_start,
+                max_iter=cfg.osqp_max_iter,
+                eps=cfg.osqp_eps,
+                constraint_stages=cfg.constraint_stages,
+                A_mask=self.model.A_mask,
+                B_mask=self.model.B_mask,
+            )
         dt = cfg.dt
         self._Qx = np.diag(np.repeat([cfg.q_pos, cfg.q_vel, cfg.q_att, cfg.q_rate], 3)) * dt
         Minv = assembly.M_t_inv

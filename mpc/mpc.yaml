@@ -19,5 +19,12 @@ q_pos: 5.0625             # m^-2:        w^4 r, w = 1.5 rad/s
 q_vel: 4.5                # (m/s)^-2:    2 w^2 r (zeta = 1)
 q_att: 410.0625           # rad^-2:       w^4 r, w = 4.5 rad/s
 q_rate: 40.5              # (rad/s)^-2:   2 w^2 r
-osqp_max_iter: 400
-osqp_eps: 1.0e-4
+qp_solver: daqp          # the condensed QP (Riccati tail, 48 variables) by DAQP's dual active set (mpc/dense_qp.py):
+                          # exact, and 2-10x faster than OSQP on the sparse QP, most under noise (benchmarks/mpc_step.py);
+                          # "osqp" is the sparse QP of mpc/qp.py
+daqp_screen_margin: 3.0   # N: thrust rows with less slack than this at the nominal go to DAQP, the rest are checked
+                          # after the solve (and added if violated): the result is the same, only DAQP's setup shrinks.
+                          # 3 N ~ 12 % of the prototype's planned T_max (24-25 N); chosen so re-solves are rare
+                          # (measured in benchmarks/mpc_step.py's cases)
+osqp_max_iter: 400        # the solver's iteration limit: OSQP's max_iter, or DAQP's iter_limit over one step's rounds
+osqp_eps: 1.0e-4          # OSQP's eps_abs = eps_rel (not used by DAQP, whose tolerances are its defaults, 1e-6)

@@ -36,6 +36,29 @@ from ava_drake.osqp_status import status_name, usable_solution
 NDX, NU = 12, 6
 
 
+def thrust_rows(
+    N_pinv: np.ndarray, facets: np.ndarray, U_nom: np.ndarray, T_min: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The thrust rows of the constrained stages, on the wrench deviation δu_k (N, N·m): for each stage k and
+    sub-aircraft i, ``C_i = [facets_i; Ŷ_iᵀ] N⁺_i`` with Ŷ_i the nominal thrust direction, and their bounds shifted
+    by the nominal ``U_nom`` [Nc, 6]: rows [Nc, n, nf+1, 6], lo and hi [Nc, n, nf+1] (N). ``N_pinv`` [n, 3, 6],
+    ``facets`` [n, nf, 4] (unit normals, offsets in N), ``T_min`` [n] (N)."""
+    Nc, n, nf = len(U_nom), len(N_pinv), facets.shape[1]
+    Y_nom = np.einsum("iab,kb->kia", N_pinv, U_nom)  # [Nc, n, 3]
+    norms = np.linalg.norm(Y_nom, axis=2, keepdims=True)
+    Yhat = np.where(norms > 1e-6, Y_nom / np.maximum(norms, 1e-12), np.array([0.0, 0.0, 1.0]))
+    rows = np.empty((Nc, n, nf + 1, NU))
+    rows[:, :, :nf, :] = np.einsum("ifa,iab->ifb", facets[:, :, :3], N_pinv)[None]
+    rows[:, :, nf, :] = np.einsum("kia,iab->kib", Yhat, N_pinv)
+    nominal = np.einsum("kirj,kj->kir", rows, U_nom)
+    lo = np.full((Nc, n, nf + 1), -np.inf)
+    hi = np.empty((Nc, n, nf + 1))
+    hi[:, :, :nf] = facets[None, :, :, 3] - nominal[:, :, :nf]
+    lo[:, :, nf] = T_min[None, :] - nominal[:, :, nf]
+    hi[:, :, nf] = np.inf
+    return rows, lo, hi
+
+
 class _Template:
     """A sparse matrix with a fixed pattern, whose values are set from a flat array in entry order."""
 
@@ -188,6 +211,10 @@ class LtvMpcQp:
         self.rho0 = float(self.solver._solver.get_settings().rho)
         self._rho = self.rho0  # the rho the workspace is factorised with now (a cache of the caller's start)
 
+    def problem_size(self) -> dict[str, int]:
+        """What OSQP is given: variables, constraint rows, non-zeros of P (upper triangle) and of A."""
+        return {"variables": self.nz, "constraints": self.m, "nnz_P": self.P.n_entries, "nnz_A": self.A.n_entries}
+
     def initial_start(self) -> QpStart:
         """The start of the first solve: zeros, OSQP's initial rho."""
         return QpStart(np.zeros(self.nz), np.zeros(self.m), self.rho0)
@@ -209,7 +236,7 @@ class LtvMpcQp:
         """New values. ``A`` [N,12,12], ``B`` [N,12,6]; cost Hessians ``H_x`` [N,12,12] (stage k+1),
         ``H_u`` [N,6,6]; linear terms ``g_x`` [N,12], ``g_u`` [N,6]; nominal wrench ``U_nom`` [N,6];
         thrust limits per sub-aircraft (N)."""
-        N, n = self.N, self.n
+        N = self.N
         ti, tj = self._tri12[:, 0], self._tri12[:, 1]
         si, sj = self._stage12[:, 0], self._stage12[:, 1]
         ui, uj = self._tri6[:, 0], self._tri6[:, 1]
@@ -224,21 +251,7 @@ class LtvMpcQp:
                 parts.append(-A[k][self.A_mask])
             parts.append(-(B[k] @ self.S)[self.B_mask])
         # thrust rows: C_i = [facets; Ŷᵀ] @ N⁺_i, on δu_k; bounds shifted by the nominal
-        nf = self.n_facets
-        N = self.Nc  # thrust rows exist for the first Nc stages only
-        U_nom = U_nom[:N]
-        Y_nom = np.einsum("iab,kb->kia", self.N_pinv, U_nom)  # [Nc, n, 3]
-        norms = np.linalg.norm(Y_nom, axis=2, keepdims=True)
-        Yhat = np.where(norms > 1e-6, Y_nom / np.maximum(norms, 1e-12), np.array([0.0, 0.0, 1.0]))
-        rows = np.empty((N, n, nf + 1, NU))
-        rows[:, :, :nf, :] = np.einsum("ifa,iab->ifb", self.facets[:, :, :3], self.N_pinv)[None]
-        rows[:, :, nf, :] = np.einsum("kia,iab->kib", Yhat, self.N_pinv)
-        nominal = np.einsum("kirj,kj->kir", rows, U_nom)
-        lo = np.full((N, n, nf + 1), -np.inf)
-        hi = np.empty((N, n, nf + 1))
-        hi[:, :, :nf] = self.facets[None, :, :, 3] - nominal[:, :, :nf]
-        lo[:, :, nf] = T_min[None, :] - nominal[:, :, nf]
-        hi[:, :, nf] = np.inf
+        rows, lo, hi = thrust_rows(self.N_pinv, self.facets, U_nom[: self.Nc], T_min)
         Av = np.concatenate([*parts, (rows @ self.S).reshape(-1)])
         l = np.concatenate([np.zeros(self.n_dyn), lo.reshape(-1)])
         u = np.concatenate([np.zeros(self.n_dyn), hi.reshape(-1)])
