@@ -100,6 +100,8 @@ class MpcController(LeafSystem):
                 warm_start=warm_start,
                 max_iter=cfg.osqp_max_iter,
                 constraint_stages=cfg.constraint_stages,
+                A_mask=self.model.A_mask,
+                B_mask=self.model.B_mask,
                 screen_margin=cfg.daqp_screen_margin,
             )
         else:

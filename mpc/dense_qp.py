@@ -94,11 +94,15 @@ class CondensedMpcQp:
         max_iter: int = 400,
         input_scale: np.ndarray | None = None,
         constraint_stages: int | None = None,
+        A_mask: np.ndarray | None = None,
+        B_mask: np.ndarray | None = None,
         screen_margin: float = 3.0,
         max_rounds: int = 4,
         primal_tol: float = 1e-6,
     ):
         self.N, self.n = N, n_sub
+        self.A_mask = np.ones((NDX, NDX), bool) if A_mask is None else np.asarray(A_mask, bool)
+        self.B_mask = np.ones((NDX, NU), bool) if B_mask is None else np.asarray(B_mask, bool)
         self.Nc = N if constraint_stages is None else max(1, min(N, int(constraint_stages)))
         self.nx, self.nu = NDX * N, NU * N
         self.nz = self.nx + self.nu
@@ -120,7 +124,7 @@ class CondensedMpcQp:
         # row r of the thrust rows acts on stage r // rows_per_stage
         self._rows_per_stage = n_sub * (self.n_facets + 1)
         self._stage_of_row = np.repeat(np.arange(self.Nc), self._rows_per_stage)
-        self.condenser = Condenser(N, self.Nc, self.S)
+        self.condenser = Condenser(N, self.Nc, self.S, self.A_mask, self.B_mask)
 
     def initial_start(self) -> QpStart:
         return QpStart(np.zeros(self.nz), np.zeros(self.m), self.rho0)
