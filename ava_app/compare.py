@@ -178,7 +178,10 @@ def findings(stats: dict[str, dict[str, tuple[float, float, int]]], uncertain: b
         )
         if uncertain:
             held = "holds" if larger else "does not hold"
-            text += f" The paper's finding (the MPC's errors are larger under modelling uncertainty) **{held}** against {c}."
+            text += (
+                " The paper's finding (the MPC's errors are larger under modelling uncertainty)"
+                f" **{held}** against {c}."
+            )
         else:
             within = max(r["pos_rms_m"], r["att_rms_deg"]) <= 1.25
             text += f" Nominal competence (both within 1.25× of the TLC): **{'yes' if within else 'no'}**."

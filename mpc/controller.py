@@ -27,9 +27,9 @@ from ava_drake.systems.statistics import (
 from ava_drake.trajectories import Trajectory
 
 from .config import MpcConfig, MpcConfigError, load_mpc_config
+from .dense_qp import CondensedMpcQp
 from .model import ND, NDX, NU, PayloadModel
 from .qp import LtvMpcQp, QpStart, SolveInfo
-
 
 DIST_SIZE = ND + PAYLOAD_STATE_SIZE + NU + 1  # the offset-free estimator's state: d̂, x_prev, u_prev, set
 
@@ -102,8 +102,9 @@ class MpcController(LeafSystem):
     State, all in the Context (discrete): the held wrench; the plan (N×6: N, N·m) and the time it
     was made (s); OSQP's start for the next solve (its duals, the unfinished iterate after a
     fallback, its rho); the statistics; the disturbance estimate with the last measured state and
-    the wrench applied since; a wrench waiting for its application time (``compute_delay``). :class:`MpcMemory` is that state as one value. The OSQP
-    workspace and the CasADi functions are caches: every solve is seeded from the Context, so
+    the wrench applied since; a wrench waiting for its application time (``compute_delay``).
+    :class:`MpcMemory` is that state as one value. The OSQP workspace and the CasADi functions are
+    caches: every solve is seeded from the Context, so
     one built diagram runs twice, or under several Contexts, with identical results.
     """
 
@@ -147,19 +148,29 @@ class MpcController(LeafSystem):
             [np.full(3, cfg.disturbance_force_max * weight), np.full(3, cfg.disturbance_torque_max * weight * arm)]
         )
         self._Tmin, self._Tmax = assembly.planned_thrust_min.copy(), assembly.planned_thrust_max.copy()
-        self.qp = LtvMpcQp(
-            N,
-            assembly.n,
-            assembly.N_pinv,
-            np.array([s.cone_half_angle for s in assembly.subs]),
-            assembly.planned_thrust_max,
-            warm_start=warm_start,
-            max_iter=cfg.osqp_max_iter,
-            eps=cfg.osqp_eps,
-            constraint_stages=cfg.constraint_stages,
-            A_mask=self.model.A_mask,
-            B_mask=self.model.B_mask,
-        )
+        qp_args = (N, assembly.n, assembly.N_pinv, np.array([s.cone_half_angle for s in assembly.subs]))
+        if cfg.qp_solver == "daqp":
+            self.qp = CondensedMpcQp(
+                *qp_args,
+                assembly.planned_thrust_max,
+                warm_start=warm_start,
+                max_iter=cfg.osqp_max_iter,
+                constraint_stages=cfg.constraint_stages,
+                A_mask=self.model.A_mask,
+                B_mask=self.model.B_mask,
+                screen_margin=cfg.daqp_screen_margin,
+            )
+        else:
+            self.qp = LtvMpcQp(
+                *qp_args,
+                assembly.planned_thrust_max,
+                warm_start=warm_start,
+                max_iter=cfg.osqp_max_iter,
+                eps=cfg.osqp_eps,
+                constraint_stages=cfg.constraint_stages,
+                A_mask=self.model.A_mask,
+                B_mask=self.model.B_mask,
+            )
         dt = cfg.dt
         self._Qx = np.diag(np.repeat([cfg.q_pos, cfg.q_vel, cfg.q_att, cfg.q_rate], 3)) * dt
         Minv = assembly.M_t_inv

@@ -201,7 +201,9 @@ def test_a_step_past_its_period_applies_the_previous_plans_next_input_and_is_cou
 
 
 def test_a_bad_compute_delay_is_refused_with_what_to_give():
-    with pytest.raises(MpcConfigError, match=r"compute_delay 'soon': give None, a delay in seconds >= 0, or 'measured'"):
+    with pytest.raises(
+        MpcConfigError, match=r"compute_delay 'soon': give None, a delay in seconds >= 0, or 'measured'"
+    ):
         MpcController(ASM, compute_delay="soon")
     with pytest.raises(MpcConfigError, match=r"compute_delay -0.001: a delay must be a finite number of seconds >= 0"):
         MpcController(ASM, compute_delay=-0.001)
