@@ -84,7 +84,8 @@ class MpcController(LeafSystem):
     if computed in no time (deterministic). A number (s) or ``"measured"`` (the step's wall time,
     as on the aircraft: runs then differ) applies it that much later, on the PX4 rate grid
     (``assembly.px4.rate_period``); a step whose delay reaches the period overruns: the previous
-    plan's next input is applied instead, and the overrun is counted in the statistics.
+    plan's next input is applied instead, and the overrun is counted in the statistics. The
+    initialisation update (the first plan, made before the clock runs) has no deadline.
 
     Input ports:
       - ``payload_state`` (13): measured payload state (``ava_drake.state``), required.
@@ -199,7 +200,8 @@ class MpcController(LeafSystem):
         self._ref_port = self.DeclareVectorInputPort("reference", REFERENCE_SIZE)
         self._preview_port = self.DeclareVectorInputPort("reference_preview", REFERENCE_SIZE * (2 * N + 1))
         self.DeclarePeriodicDiscreteUpdateEvent(cfg.period, 0.0, self._update)
-        self.DeclareInitializationDiscreteUpdateEvent(self._update)
+        # the first plan is made before the clock runs (on the aircraft: before arming): no deadline
+        self.DeclareInitializationDiscreteUpdateEvent(lambda ctx, state: self._update(ctx, state, deadline=False))
         if compute_delay is not None:
             # a delayed wrench reaches the output on the PX4 rate grid (the nodes' setpoint tick)
             self._apply_period = assembly.px4.rate_period
@@ -347,7 +349,7 @@ class MpcController(LeafSystem):
         innovation = np.concatenate([self._m_t * (x_meas[V] - x1[3:6]), self._M_t @ (x_meas[W] - x1[15:18])]) / T
         return np.clip(d + self._beta * innovation, -self._d_max, self._d_max)
 
-    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+    def _update(self, context: Context, discrete_state: DiscreteValues, deadline: bool = True) -> None:
         tic = time.perf_counter()
         t = context.get_time()
         x_meas = self._state_port.Eval(context)
@@ -366,7 +368,7 @@ class MpcController(LeafSystem):
         pending = discrete_state.get_mutable_vector(self._pending)
         overrun = False
         applied = out.wrench
-        if self.compute_delay is not None:
+        if self.compute_delay is not None and deadline:
             delay = step_time if self.compute_delay == "measured" else float(self.compute_delay)
             if delay >= self.period:
                 # too late for this period: the previous plan's next input, now (the solution is kept for the next step)

@@ -57,7 +57,7 @@ def test_mpc_of_removes_the_offset_of_the_uncertain_hover(hover_uncertain):
     # and the offset itself: the plain MPC's mean steady height error against mpc-of's
     steady = hover_uncertain["mpc"].log["t"] >= 10.0
     z_err = {
-        c: float(np.mean(r.log["payload_state"][steady, 2] - r.log["reference"][steady, 2]))
+        c: float(np.mean(r.log["p0"][steady, 2] - r.log["p0_ref"][steady, 2]))
         for c, r in hover_uncertain.items()
     }
     assert z_err["mpc"] < -0.2  # m: settles low
@@ -149,11 +149,11 @@ def test_the_mpc_plans_from_the_port_and_holds_a_safe_mode_reference():
 # --------------------------------------------------------------------- the deadline
 
 
-def _deadline_loop(compute_delay, duration=0.25):
-    """The MPC alone with constant inputs, as a diagram, so its events run as in a simulation."""
+def _deadline_loop(compute_delay, duration=0.25, target=None):
+    """The MPC alone with a constant measured state, as a diagram, so its events run as in a simulation."""
     b = DiagramBuilder()
     ctrl = b.AddSystem(MpcController(ASM, compute_delay=compute_delay))
-    target = setpoint(np.array([0.0, 0.0, 1.2]))
+    target = setpoint(np.array([0.0, 0.0, 1.2])) if target is None else target
     src = b.AddSystem(ReferenceSource(target, preview_offsets=ctrl.preview_offsets))
     x = payload_state(np.array([0.0, 0.0, 1.0]), np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3))
     xs = b.AddSystem(ConstantVectorSource(x))
@@ -190,14 +190,18 @@ def test_a_fixed_compute_delay_applies_each_wrench_on_the_rate_tick_after_it():
 
 def test_a_step_past_its_period_applies_the_previous_plans_next_input_and_is_counted():
     """A delay of a whole period overruns every step: the output is the previous plan's input for now, and
-    the overruns are counted (one per periodic update)."""
-    late, stats, ctrl = _deadline_loop(1 / 64)
+    the overruns are counted (one per periodic update). The reference moves (independent-6d's), so each
+    step's plan differs from the one before."""
+    moving = load_scenario("independent-6d").trajectory
+    late, stats, ctrl = _deadline_loop(1 / 64, target=moving)
     steps = int(stats[0])
-    assert stats[OVERRUNS] == steps - 1  # all but the initialisation update, whose delay is not simulated
-    # each update's output is the plan of the update before: the undelayed run's output one period earlier
-    now, _, _ = _deadline_loop(None)
+    assert stats[OVERRUNS] == steps - 1  # all but the initialisation update, which has no deadline
+    # the previous plan at one period (half its 1/32 s step) is its first input: the wrench the undelayed run
+    # applied one period earlier, while this step's own wrench is not applied
+    now, _, _ = _deadline_loop(None, target=moving)
     per = round(ctrl.period * 512)
-    assert np.abs(late[per * 3 - 1] - now[per * 3 - 1]).max() > 1e-6  # they do differ
+    np.testing.assert_allclose(late[2 * per :], now[per:-per], rtol=0, atol=1e-9)
+    assert np.abs(late[2 * per :] - now[2 * per :]).max() > 1e-3  # N or N·m: and they do differ from now
 
 
 def test_a_bad_compute_delay_is_refused_with_what_to_give():
