@@ -125,6 +125,16 @@ def _config(**overrides: object) -> MpcConfig:
     return load_mpc_config({**_cfg(), **overrides})
 
 
+# The QP tests run for both MPCs (the paper's plain one and the offset-free one) and, where the property
+# is the solver's own, for both QP solvers (DAQP on the condensed QP, OSQP on the sparse one).
+VARIANTS = ("mpc", "mpc-of")
+SOLVERS = ("daqp", "osqp")
+
+
+def _mpc(variant: str, asm, trajectory, config: MpcConfig | None = None, **kw: object) -> MpcController:  # noqa: ANN001
+    return MpcController(asm, trajectory, config, offset_free=variant == "mpc-of", **kw)
+
+
 def _shifted(rows: np.ndarray, s: int) -> np.ndarray:
     """Row k of the result is row k + s of ``rows``; past the end the last row is repeated."""
     n = len(rows)
@@ -164,9 +174,9 @@ def _spy(monkeypatch: pytest.MonkeyPatch, ctrl: MpcController) -> dict[str, np.n
     seen: dict[str, np.ndarray] = {}
     lin, ws, upd = ctrl.model.linearize, ctrl.qp.solver.warm_start, ctrl.qp.update
 
-    def linearize(x0: np.ndarray, U: np.ndarray):  # noqa: ANN202
+    def linearize(x0: np.ndarray, U: np.ndarray, d: np.ndarray | None = None):  # noqa: ANN202
         seen["U"] = U.copy()
-        return lin(x0, U)
+        return lin(x0, U, d)
 
     def warm_start(x: np.ndarray, y: np.ndarray) -> None:
         seen["x"], seen["y"] = x.copy(), y.copy()
@@ -190,16 +200,23 @@ def _saturating_problem():
     return weak, sc
 
 
-def test_warm_start_takes_fewer_iterations_than_cold():
-    """With active thrust constraints, the warm start (shifted plan + duals) saves most of OSQP's iterations."""
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_warm_start_takes_fewer_iterations_than_cold(variant, solver):
+    """With active thrust constraints, the warm start (shifted plan + duals) saves most of the solver's
+    iterations. The plain MPC holds the state at the start; mpc-of would read a held state as a disturbance
+    that cancels its whole push (its estimate runs to the clip and the QP changes every step), so for it
+    the MPC's own model flies the plan (period = dt = 1/32 s), each run its own state."""
     weak, sc = _saturating_problem()
-    x = sc.initial_payload_state()
-    cfg = load_mpc_config({**_cfg(), "osqp_max_iter": 4000})  # let the cold solves finish
-    warm = MpcStepper(MpcController(weak, sc.trajectory, cfg, warm_start=True))
-    cold = MpcStepper(MpcController(weak, sc.trajectory, cfg, warm_start=False))
+    of = variant == "mpc-of"
+    cfg = _config(osqp_max_iter=4000, qp_solver=solver, **({"period": "1/32"} if of else {}))  # cold solves finish
+    warm = MpcStepper(_mpc(variant, weak, sc.trajectory, cfg, warm_start=True))
+    cold = MpcStepper(_mpc(variant, weak, sc.trajectory, cfg, warm_start=False))
+    x_w = x_c = sc.initial_payload_state()
     for k in range(40):
-        warm.step(k / 64, x)
-        cold.step(k / 64, x)
+        u_w, u_c = warm.step(k * cfg.period, x_w), cold.step(k * cfg.period, x_c)
+        if of:
+            x_w, x_c = _model_step(warm.controller.model, x_w, u_w), _model_step(cold.controller.model, x_c, u_c)
     it_w, it_c = np.array(warm.iterations[10:]), np.array(cold.iterations[10:])
     assert set(cold.statuses[10:]) <= {"solved"} and set(warm.statuses[10:]) <= {"solved"}
     assert it_w.mean() < 0.5 * it_c.mean(), (it_w.mean(), it_c.mean())
@@ -208,13 +225,15 @@ def test_warm_start_takes_fewer_iterations_than_cold():
     np.testing.assert_allclose(plan_w[0], plan_c[0], atol=0.05 * np.abs(plan_c[0]).max())
 
 
-def test_the_shift_moves_plan_and_duals_one_stage_per_elapsed_prediction_step(monkeypatch):
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_the_shift_moves_plan_and_duals_one_stage_per_elapsed_prediction_step(monkeypatch, variant, solver):
     """Period = dt, so every update starts one stage (1/32 s) after the last plan: the warm start
     must be that plan shifted by one stage (row k = old row k + 1, the last row repeated) and the
     duals likewise, per block (dynamics rows: N stages x 12; thrust rows: Nc stages x n(facets + 1)).
     A skipped update shifts by two; less than a stage (the default period 1/64) by none."""
     weak, sc = _saturating_problem()
-    ctrl = MpcController(weak, sc.trajectory, _config(period="1/32", osqp_max_iter=4000))
+    ctrl = _mpc(variant, weak, sc.trajectory, _config(period="1/32", osqp_max_iter=4000, qp_solver=solver))
     drv = MpcStepper(ctrl)
     N, Nc, dt = ctrl.N, ctrl.qp.Nc, ctrl.cfg.dt
     nd = 12 * N
@@ -240,15 +259,17 @@ def test_the_shift_moves_plan_and_duals_one_stage_per_elapsed_prediction_step(mo
     np.testing.assert_array_equal(seen["y"], y)
 
 
-def test_the_shift_saves_iterations_when_the_state_follows_the_plan():
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_the_shift_saves_iterations_when_the_state_follows_the_plan(variant):
     """Period = dt and the MPC's own model as the plant (so the plan made at t is what happens): the
     shifted plan and duals are nearly the next solution. Without the shift (the plan taken as made
-    now, s = 0) each solve starts one stage off and OSQP pays for it."""
+    now, s = 0) each solve starts one stage off and OSQP pays for it (an OSQP property: DAQP's active set
+    changes once a step either way)."""
     sc = load_scenario({"base": "hover", "reference": {"position": {"center": [3.0, -2.0, 3.0]}}})
-    cfg = _config(period="1/32", osqp_max_iter=4000)
+    cfg = _config(period="1/32", osqp_max_iter=4000, qp_solver="osqp")
 
     def iterations(shift: bool) -> np.ndarray:
-        ctrl = MpcController(ASM, sc.trajectory, cfg)
+        ctrl = _mpc(variant, ASM, sc.trajectory, cfg)
         drv = MpcStepper(ctrl)
         x = sc.initial_payload_state()
         for k in range(40):
@@ -262,13 +283,18 @@ def test_the_shift_saves_iterations_when_the_state_follows_the_plan():
     assert it_shift.mean() < 0.5 * it_none.mean(), (it_shift.mean(), it_none.mean())  # measured 30.3 vs 120.5
 
 
-def test_solver_failure_applies_the_shifted_plan_exactly_and_is_counted():
-    """osqp_max_iter = 1: every solve fails. The first step is cold, so its plan is the reference's
-    feedforward, stage k at t0 + (k + 1/2) dt; each fallback applies the previous plan shifted by the
-    elapsed stages, so step j applies the feedforward at t0 + (min(j, N-1) + 1/2) dt (the horizon's
-    last stage held once it runs out), derived here from the trajectory by hand."""
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_solver_failure_applies_the_shifted_plan_exactly_and_is_counted(variant, solver):
+    """An iteration limit too small for the solver (OSQP: 1 iteration; DAQP: 0): every solve fails. The
+    first step is cold, so its plan is the reference's feedforward, stage k at t0 + (k + 1/2) dt; each
+    fallback applies the previous plan shifted by the elapsed stages, so step j applies the feedforward
+    at t0 + (min(j, N-1) + 1/2) dt (the horizon's last stage held once it runs out), derived here from
+    the trajectory by hand. mpc-of's first estimate is zero, so its cold plan is the same feedforward."""
     sc = load_scenario("independent-6d")
-    ctrl = MpcController(ASM, sc.trajectory, _config(period="1/32", osqp_max_iter=1))
+    ctrl = _mpc(variant, ASM, sc.trajectory, _config(period="1/32", osqp_max_iter=1, qp_solver=solver))
+    if solver == "daqp":
+        ctrl.qp.solver.update_settings(max_iter=0)  # DAQP solves this one in a single active-set change
     drv = MpcStepper(ctrl)
     N, dt, t0 = ctrl.N, ctrl.cfg.dt, 2.0
     x = sc.initial_payload_state()
@@ -278,13 +304,14 @@ def test_solver_failure_applies_the_shifted_plan_exactly_and_is_counted():
         expected.append(_feedforward_by_hand(ASM, sc.trajectory, t0 + (min(j, N - 1) + 0.5) * dt))
         assert drv.statuses[-1] != "solved"
         assert drv.fallbacks == j + 1
-        # the next solve goes on from OSQP's unfinished iterate, kept in the Context
-        assert drv.memory.continue_iterate and np.abs(drv.memory.start.x).max() > 0
+        # the next solve goes on from the unfinished iterate, kept in the Context (OSQP's; DAQP has none)
+        assert drv.memory.continue_iterate
+        assert solver == "daqp" or np.abs(drv.memory.start.x).max() > 0
     applied, expected = np.array(applied), np.array(expected)
     # every stage differs from the next (F_x by >= 0.19 N, measured): a missing shift shows
     assert np.abs(np.diff(expected[:N], axis=0)).min(axis=0).max() > 0.1
     np.testing.assert_allclose(applied, expected, rtol=1e-12, atol=1e-10)
-    # once OSQP may finish, the step is solved, not counted, and moves off the held plan
+    # once the solver may finish, the step is solved, not counted, and moves off the held plan
     ctrl.qp.solver.update_settings(max_iter=4000)
     u = drv.step(t0 + (N + 2) * dt, x)
     assert drv.statuses[-1] == "solved"
@@ -300,10 +327,14 @@ def _thrust_vectors(asm, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noq
     return T, np.degrees(np.arccos(np.clip(Y[..., 2] / np.maximum(T, 1e-12), -1.0, 1.0)))
 
 
-def test_thrust_and_cone_limits_hold_on_the_allocators_thrust_vectors():
-    """Far from the target with a weak assembly: the MPC's wrench stays inside what N⁺ can deliver."""
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_thrust_and_cone_limits_hold_on_the_allocators_thrust_vectors(variant, solver):
+    """Far from the target with a weak assembly: the MPC's wrench stays inside what N⁺ can deliver. The state
+    is held at the start: mpc-of reads that as a disturbance against its push, a harder case for the limits
+    (its estimate runs to its clip, and the QP changes every step)."""
     weak, sc = _saturating_problem()
-    drv = MpcStepper(MpcController(weak, sc.trajectory))
+    drv = MpcStepper(_mpc(variant, weak, sc.trajectory, _config(qp_solver=solver)))
     x = sc.initial_payload_state()
     T_hover = weak.m_t * weak.gravity / weak.n
     saturated = 0
@@ -319,8 +350,8 @@ def test_thrust_and_cone_limits_hold_on_the_allocators_thrust_vectors():
     assert saturated > 20  # the limit was active: the test exercised it
     assert T_hover < 24.0
     # the first, far-from-nominal QPs may need more than osqp_max_iter: they fall back, are counted,
-    # and the continued iterations converge within a few steps
-    assert set(drv.statuses[-20:]) == {"solved"}
+    # and the continued iterations converge within a few steps (for the plain MPC, whose QP stops moving)
+    assert variant == "mpc-of" or set(drv.statuses[-20:]) == {"solved"}
     # a fallback is every step whose solution is not used (ava_drake.osqp_status): any status but "solved"
     assert drv.fallbacks == sum(s != "solved" for s in drv.statuses)
 
@@ -336,12 +367,13 @@ def test_thrust_and_cone_limits_hold_on_the_allocators_thrust_vectors():
         ("T_max", 28.0, [0.0, 0.0, 13.0], 5),
     ],
 )
-def test_thrust_limits_bind_when_the_reference_asks_past_them(case, thrust_max, target, at_limit_min):
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_thrust_limits_bind_when_the_reference_asks_past_them(case, thrust_max, target, at_limit_min, solver):
     """The first ``constraint_stages`` stages of the converged plan (state held at the start) sit at the
     limit the reference pushes against, to OSQP's tolerance, and never past it."""
     asm = load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_max": thrust_max}})
     sc = load_scenario({"base": "hover", "reference": {"position": {"center": target}}})
-    ctrl = MpcController(asm, sc.trajectory, _config(osqp_max_iter=4000))
+    ctrl = MpcController(asm, sc.trajectory, _config(osqp_max_iter=4000, qp_solver=solver))
     drv = MpcStepper(ctrl)
     x = sc.initial_payload_state()
     for k in range(10):
@@ -361,13 +393,14 @@ def test_thrust_limits_bind_when_the_reference_asks_past_them(case, thrust_max, 
         assert T.min() > 0.9 * T_max  # all near full planned thrust
 
 
-def test_cone_limit_binds_on_a_strong_assembly_pushed_sideways():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_cone_limit_binds_on_a_strong_assembly_pushed_sideways(solver):
     """T_max = 100 N and a target 20 m to the side: the thrust tilts as far as the inscribed polytope lets it.
     Its side facets are chords between cone-edge points 60° apart in azimuth, so the reachable tilt is at
     least atan(tan 55° cos 30°) = 51.05° in every direction and 55° at the corners."""
     asm = load_assembly({"base": "prototype", "sub_aircraft_defaults": {"thrust_max": 100.0}})
     sc = load_scenario({"base": "hover", "reference": {"position": {"center": [0.0, 20.0, 3.0]}}})
-    ctrl = MpcController(asm, sc.trajectory, _config(osqp_max_iter=4000))
+    ctrl = MpcController(asm, sc.trajectory, _config(osqp_max_iter=4000, qp_solver=solver))
     drv = MpcStepper(ctrl)
     x = sc.initial_payload_state()
     for k in range(10):
@@ -457,11 +490,12 @@ def _lost_one(asm, u: np.ndarray, lost: int) -> tuple[np.ndarray, np.ndarray]:  
     return T, Y.reshape(-1), Y_hand
 
 
-def test_a_lost_sub_aircraft_gets_no_thrust_and_the_others_carry_the_mpc_wrench():
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_a_lost_sub_aircraft_gets_no_thrust_and_the_others_carry_the_mpc_wrench(variant):
     """tetra4 (tolerates any one loss): the MPC's wrench, reallocated without each sub-aircraft in turn."""
     t4 = load_assembly(str(ASSEMBLIES / "tetra4.yaml"))
     sc = load_scenario("hover")
-    drv = MpcStepper(MpcController(t4, sc.trajectory))
+    drv = MpcStepper(_mpc(variant, t4, sc.trajectory))
     x = sc.initial_payload_state()
     for k in range(10):
         u = drv.step(k / 64, x)
