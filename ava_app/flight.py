@@ -133,6 +133,9 @@ def _track_errors(log: dict[str, np.ndarray], scenario: Scenario) -> dict[str, f
     }  # fmt: skip
 
 
+MPC_CONTROLLERS = ("mpc", "mpc-of")  # the controllers that take a compute_delay (mpc.MpcController)
+
+
 def fly(
     asm: Assembly,
     scenario: Scenario,
@@ -161,6 +164,8 @@ def fly(
         asm, scenario, controller, "can", meshcat,
         plant_options={"sil": False, "state_source": src, "bus": bus, "limits": limits, "supervisor": True,
                        "realtime_rate": realtime_rate},
+        # on the aircraft an MPC step's own wall time is its delay: a step past its period is an overrun
+        controller_options={"compute_delay": "measured"} if controller in MPC_CONTROLLERS else None,
     )  # fmt: skip
     log_tap = CanLog(can_log[0], can_log[1], can_log[2], direction=sent_by_central) if can_log else None
     sup = ava.plant.systems["supervisor"]

@@ -175,7 +175,7 @@ def _cli(args: list[str], cwd) -> subprocess.CompletedProcess:
         (["--seeds", "0"], "argument --seeds: '0' must be at least 1"),
         (["--uncertainty", "mass=1.3:0.7"], "--uncertainty mass=1.3:0.7: LO must not exceed HI; write mass=0.7:1.3"),
         (["--uncertainty", "weight=1"], "--uncertainty 'weight=1': expected KEY=VALUE with KEY one of: mass"),
-        (["--controllers", "pid"], "--controllers: unknown 'pid'; choose from mpc, tlc"),
+        (["--controllers", "pid"], "--controllers: unknown 'pid'; choose from mpc, mpc-of, tlc"),
         (["--scenario", "no-such"], "unknown scenario 'no-such'"),
         (["--scheduler", "tcp://127.0.0.1:1", "--workers", "2"], "drop --workers"),
     ],

@@ -100,7 +100,7 @@ def test_report_files_and_one_row_per_run(compare_dir):
     for name in ("hover_tlc_tracking.png", "hover_mpc_tracking.png", "hover_errors.png", "hover-wind_errors.png"):
         assert (out / "figures" / name).stat().st_size > 20_000
     report = (out / "report.md").read_text()
-    assert "| pos RMS (m) |" in report and "MPC / TLC" in report
+    assert "| pos RMS (m) |" in report and "| mpc / tlc |" in report
     assert "report:" in stdout and "6 runs, 0 stopped early" in stdout
 
 

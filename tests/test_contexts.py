@@ -79,7 +79,9 @@ def test_two_contexts_advanced_in_alternation_give_the_separate_runs_logs(separa
         m0, m1 = (ava.controller.memory(sim.get_context()) for sim in sims)
         np.testing.assert_array_equal(m0.plan, m1.plan)
         np.testing.assert_array_equal(m0.start.y, m1.start.y)
-        assert np.abs(m0.start.y).max() > 0  # the duals are real (thrust rows and dynamics)
+        # the plan is real; the duals are those of the thrust rows active in DAQP's last solve (none in this
+        # gentle hover: OSQP's sparse QP would also carry the dynamics rows' duals)
+        assert np.abs(m0.plan[:, 2]).max() > 10.0  # N
     ava.close()
 
 

@@ -56,10 +56,7 @@ def test_mpc_of_removes_the_offset_of_the_uncertain_hover(hover_uncertain):
     assert of["att_rms_steady_deg"] <= 1.5 * tlc["att_rms_steady_deg"]
     # and the offset itself: the plain MPC's mean steady height error against mpc-of's
     steady = hover_uncertain["mpc"].log["t"] >= 10.0
-    z_err = {
-        c: float(np.mean(r.log["p0"][steady, 2] - r.log["p0_ref"][steady, 2]))
-        for c, r in hover_uncertain.items()
-    }
+    z_err = {c: float(np.mean(r.log["p0"][steady, 2] - r.log["p0_ref"][steady, 2])) for c, r in hover_uncertain.items()}
     assert z_err["mpc"] < -0.2  # m: settles low
     assert abs(z_err["mpc-of"]) < 0.02  # m
 
