@@ -1,7 +1,7 @@
 """MPC step time per case: median and p99 per step, the problem size, where the time goes, and fallbacks.
 
-Usage: python benchmarks/mpc_step.py [--scenario NAME ...] [--steps 400] [--horizon N] [--solver daqp|osqp]
-       [--repeat R] [--json OUT.json]
+Usage: python benchmarks/mpc_step.py [--scenario NAME ...] [--controller mpc mpc-of] [--steps 400] [--horizon N]
+       [--solver daqp|osqp] [--repeat R] [--json OUT.json]
 
 Each case drives the MPC with the payload states of a closed-loop TLC run of its scenario, sampled at the MPC's
 rate (``diagrams.bench.closed_loop_states``), so every step solves a realistic, changing problem, timed by
@@ -19,6 +19,8 @@ issue's targets (median <= 1 ms, p99 <= 3 ms) as ratios, the phases' medians (Ca
 cost assembly, QP data update, QP solve, and the rest: reference preview, glue, the Context's copies), the
 solver's iterations and the fallbacks (count and share of all steps, target <= 0.5 %). ``--repeat R`` times each
 case R times on the same states and reports the median over the repeats of each figure (the machine is shared).
+Both MPCs are timed (``--controller``): mpc-of adds its disturbance estimate to each step; on the TLC's states
+its estimate is not of its own loop, which changes its plans, not the size of its work.
 """
 
 from __future__ import annotations
@@ -78,12 +80,15 @@ def measured_states(scenario: Scenario, ts: np.ndarray, x: np.ndarray) -> np.nda
     return meas
 
 
-def run_case(asm: Assembly, spec: str | dict, cfg: Any, steps: int, repeat: int) -> dict[str, Any]:
+def run_case(
+    asm: Assembly, spec: str | dict, cfg: Any, steps: int, repeat: int, controller: str = "mpc"
+) -> dict[str, Any]:
     sc = load_scenario(spec)
     ts, x = closed_loop_states(asm, sc, cfg.period, steps)
     x = measured_states(sc, ts, x)
     ctrl_asm = sc.controller_assembly(asm)
-    runs = [step_times(ctrl_asm, sc.trajectory, cfg, ts, x) for _ in range(repeat)]
+    of = controller == "mpc-of"
+    runs = [step_times(ctrl_asm, sc.trajectory, cfg, ts, x, offset_free=of) for _ in range(repeat)]
     out = dict(runs[0])
     for key in ("step_median_ms", "step_p99_ms", "osqp_iterations_median", "setup_s"):
         out[key] = float(np.median([r[key] for r in runs]))
@@ -105,7 +110,10 @@ def report(out: dict[str, Any]) -> None:
     pct = 100.0 * out["fallbacks"] / out["total_steps"]
     ok = lambda v, t: "met" if v <= t else "missed"  # noqa: E731
     noise = "noisy" if out["noise"] else "no noise"
-    print(f"{out['scenario']} ({noise}; {out['steps']} timed steps, median of {out['repeat']} repeats)")
+    print(
+        f"{out['controller']}, {out['scenario']} ({noise}; {out['steps']} timed steps, median of {out['repeat']} "
+        "repeats)"
+    )
     print(
         f"  QP: {out['variables']} variables, {out['constraints']} constraints, nnz(P) {out['nnz_P']}, "
         f"nnz(A) {out['nnz_A']}; controller build {out['setup_s']:.2f} s"
@@ -128,6 +136,7 @@ def report(out: dict[str, Any]) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenario", nargs="+", default=list(CASES), help="built-in names, YAML files or the cases above")
+    ap.add_argument("--controller", nargs="+", default=["mpc", "mpc-of"], choices=["mpc", "mpc-of"])
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--horizon", type=int, default=None)
     ap.add_argument("--solver", default=None, help="qp_solver of mpc.yaml to use (daqp or osqp)")
@@ -144,9 +153,11 @@ def main() -> None:
     solver = cfg_raw.get("qp_solver", "osqp")
     print(f"MPC step time, horizon {cfg.horizon} x {cfg.dt:g} s, solved every {cfg.period:g} s, QP solver {solver}")
     results = {}
-    for name in args.scenario:
-        results[name] = run_case(asm, CASES.get(name, name), cfg, args.steps, args.repeat)
-        report(results[name])
+    for controller in args.controller:
+        for name in args.scenario:
+            key = f"{controller}/{name}"
+            results[key] = run_case(asm, CASES.get(name, name), cfg, args.steps, args.repeat, controller)
+            report(results[key])
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)

@@ -24,12 +24,18 @@ WARMUP_STEPS = 5  # the first steps (CasADi and OSQP warming up) are left out of
 
 
 def step_times(
-    assembly: Assembly, trajectory: Trajectory, cfg: MpcConfig, ts: np.ndarray, x: np.ndarray
+    assembly: Assembly,
+    trajectory: Trajectory,
+    cfg: MpcConfig,
+    ts: np.ndarray,
+    x: np.ndarray,
+    offset_free: bool = False,
 ) -> dict[str, Any]:
-    """Step times (ms) of an MPC built for ``assembly`` and ``trajectory``, computing once per state ``x[k]``
-    at time ``ts[k]``: median, p99, the median of each phase, the QP's size, OSQP iterations, fallbacks."""
+    """Step times (ms) of an MPC built for ``assembly`` and ``trajectory`` (``offset_free``: mpc-of), computing
+    once per state ``x[k]`` at time ``ts[k]``: median, p99, the median of each phase, the QP's size, the solver's
+    iterations, fallbacks."""
     t0 = time.perf_counter()
-    ctrl = MpcController(assembly, trajectory, cfg)
+    ctrl = MpcController(assembly, trajectory, cfg, offset_free=offset_free)
     setup = time.perf_counter() - t0
     stepper = MpcStepper(ctrl)  # the controller's own Context, updated as a simulator would
     for t, xk in zip(ts, x, strict=True):
@@ -43,6 +49,7 @@ def step_times(
         "period_s": cfg.period,
         **ctrl.qp.problem_size(),  # variables, constraints, nnz_P, nnz_A of what the solver is given
         "qp_solver": cfg.qp_solver,
+        "controller": "mpc-of" if offset_free else "mpc",
         "setup_s": setup,
         "step_median_ms": float(np.median(st)),
         "step_p99_ms": float(np.percentile(st, 99)),

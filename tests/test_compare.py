@@ -15,7 +15,7 @@ import pytest
 
 import ava_app.compare as compare_mod
 from ava_app.cli import main
-from ava_app.compare import seeded
+from ava_app.compare import findings, seeded
 from ava_drake.plotting import tracking_errors
 from ava_drake.scenarios import load_scenario
 from diagrams import load_log
@@ -197,3 +197,31 @@ def test_bad_compare_input_is_one_line_exit_2(tmp_path, capsys):
         lines = [ln for ln in err.splitlines() if ln.strip()]
         assert len(lines) == 1 and lines[0].startswith("ava: error:") and fragment in lines[0], err
         assert not (tmp_path / "o").exists()
+
+
+def _stats(pos: float, att: float) -> dict[str, tuple[float, float, int]]:
+    """aggregate()'s shape: (mean, std, n) per metric; steady errors set to the run's."""
+    return {
+        "pos_rms_m": (pos, 0.0, 1),
+        "att_rms_deg": (att, 0.0, 1),
+        "pos_rms_steady_m": (pos, 0.0, 1),
+        "att_rms_steady_deg": (att, 0.0, 1),
+    }
+
+
+def test_the_findings_say_against_which_mpc_the_papers_finding_holds():
+    """Under uncertainty: an MPC with both errors > 1.05x the TLC's upholds the paper's finding, one within 1.5x
+    of it on position and better on attitude does not; on a nominal case the verdict is competence (1.25x)."""
+    stats = {"tlc": _stats(0.1, 1.0), "mpc": _stats(0.6, 3.0), "mpc-of": _stats(0.12, 0.9)}
+    plain, of = [ln for ln in findings(stats, uncertain=True) if ln]
+    assert plain.startswith("**mpc**: RMS position error 6.00× and RMS attitude error 3.00×")
+    assert "its errors are **larger than** the TLC's here." in plain
+    assert plain.endswith("**holds** against mpc.")
+    assert "its errors are **mixed relative to** the TLC's here." in of
+    assert of.endswith("**does not hold** against mpc-of.")
+    nominal = [ln for ln in findings({"tlc": _stats(0.1, 1.0), "mpc-of": _stats(0.13, 0.9)}, uncertain=False) if ln]
+    assert nominal == [
+        "**mpc-of**: RMS position error 1.30× and RMS attitude error 0.90× the TLC's over the run (1.30× and 0.90× "
+        "steady): its errors are **mixed relative to** the TLC's here. Nominal competence (both within 1.25× of "
+        "the TLC): **no**."
+    ]

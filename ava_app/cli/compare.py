@@ -27,7 +27,7 @@ def add(sub: argparse._SubParsersAction) -> None:
         "--scenarios", nargs="+", default=list(DEFAULT_SCENARIOS), help=f"default: {' '.join(DEFAULT_SCENARIOS)}"
     )
     p.add_argument("--seeds", type=int, default=1, help="seeds per scenario with disturbances or noise (default 1)")
-    p.add_argument("--controllers", nargs="+", default=["tlc", "mpc"], help="default: tlc mpc")
+    p.add_argument("--controllers", nargs="+", default=["tlc", "mpc", "mpc-of"], help="default: tlc mpc mpc-of")
     p.add_argument("--duration", type=positive_float, help="simulated time per run, s (default: each scenario's)")
     p.add_argument("--out", type=Path, default=Path("out/compare"), help="output directory (default out/compare)")
     p.add_argument("--no-logs", action="store_true", help="do not keep each run's .npz log")
