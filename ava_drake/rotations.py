@@ -313,8 +313,20 @@ def quat_to_rotmat_batch(Q: np.ndarray) -> np.ndarray:
 
 
 def so3_log_batch(R: np.ndarray) -> np.ndarray:
-    """[K, 3] rotation vectors of [K, 3, 3] rotations (see :func:`so3_log`)."""
-    return np.array([so3_log(Rk) for Rk in R]) if len(R) else np.zeros((0, 3))
+    """[K, 3] rotation vectors of [K, 3, 3] rotations (see :func:`so3_log`): vectorised for the small and
+    general angles (the MPC's horizon, every step), :func:`so3_log` itself for those within 1e-4 rad of pi."""
+    R = np.asarray(R, dtype=float)
+    if not len(R):
+        return np.zeros((0, 3))
+    c = np.clip(0.5 * (R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2] - 1.0), -1.0, 1.0)
+    th = np.arccos(c)
+    w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    small = th < 1e-6
+    scale = np.where(small, 0.5, th / (2.0 * np.sin(np.where(small, 1.0, th))))
+    out = scale[:, None] * w
+    for k in np.flatnonzero(th > math.pi - 1e-4):
+        out[k] = so3_log(R[k])
+    return out
 
 
 def so3_right_jacobian_inv_batch(phi: np.ndarray) -> np.ndarray:

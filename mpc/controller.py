@@ -26,6 +26,7 @@ from ava_drake.systems.statistics import (
 )
 from ava_drake.trajectories import Trajectory
 
+from .codegen import compiled
 from .config import MpcConfig, MpcConfigError, load_mpc_config
 from .dense_qp import CondensedMpcQp
 from .model import ND, NDX, NU, PayloadModel
@@ -141,7 +142,7 @@ class MpcController(LeafSystem):
         self.preview_offsets = 0.5 * cfg.dt * np.arange(2 * N + 1)  # s: the stages t + k dt and their midpoints
         self._m_t, self._M_t, self._g = assembly.m_t, assembly.M_t.copy(), assembly.gravity
         # the offset-free estimator: the model's own step over one period, its gain and its clip
-        self._predict = self.model.make_step(cfg.period)
+        self._predict = compiled(self.model.make_step(cfg.period)) if offset_free else None  # C, as the horizon's
         self._beta = 1.0 - math.exp(-cfg.disturbance_bandwidth * cfg.period)
         arm = max(float(np.linalg.norm(sub.h_P)) for sub in assembly.subs)  # m
         weight = assembly.m_t * assembly.gravity  # N
@@ -344,7 +345,7 @@ class MpcController(LeafSystem):
             return d.copy()
         x_prev, u_prev = dist[ND : ND + PAYLOAD_STATE_SIZE], dist[ND + PAYLOAD_STATE_SIZE : DIST_SIZE - 1]
         x0 = self.model.pack(x_prev[P], x_prev[V], quat_to_rotmat(x_prev[Q]), x_prev[W])
-        x1 = np.array(self._predict(x0, u_prev, d).nonzeros())
+        x1 = self._predict(x0, u_prev, d)  # a view of the function's buffer: read here, not kept
         T = self.cfg.period
         innovation = np.concatenate([self._m_t * (x_meas[V] - x1[3:6]), self._M_t @ (x_meas[W] - x1[15:18])]) / T
         return np.clip(d + self._beta * innovation, -self._d_max, self._d_max)

@@ -264,8 +264,9 @@ def test_so3_log_matches_pydrake_in_every_branch():
     # a trace a rounding outside [-1, 3] is clamped, not a math domain error
     np.testing.assert_allclose(so3_log(np.eye(3) * (1 + 1e-12)), 0, atol=0)
     np.testing.assert_allclose(so3_log(np.diag([-1.0, -1, 1]) * (1 + 1e-12)), [0, 0, math.pi], atol=1e-15)
-    # batch: the same rows; and an empty batch
-    Rs = np.array([_exp(th * u) for th, u in zip(angles, axes, strict=False)])
+    # batch (vectorised, with so3_log's own branch near pi): the same rows; and an empty batch
+    near_pi = [math.pi - 1e-5, math.pi - 2e-4, math.pi]
+    Rs = np.array([_exp(th * u) for th, u in zip([*angles, *near_pi], axes, strict=False)])
     np.testing.assert_allclose(so3_log_batch(Rs), np.array([so3_log(R) for R in Rs]), atol=0)
     assert so3_log_batch(np.zeros((0, 3, 3))).shape == (0, 3)
 
