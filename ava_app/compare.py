@@ -30,7 +30,7 @@ from ava_drake.plotting import plot_error_comparison, plot_tracking
 from ava_drake.scenarios import Scenario, load_scenario
 from diagrams import SimResult, run_simulation, save_log
 
-DEFAULT_SCENARIOS = ("hover", "independent-6d", "hover-uncertain")
+DEFAULT_SCENARIOS = ("hover", "independent-6d", "hover-uncertain", "hover-uncertain-reverse")
 METRICS = (
     ("pos_rms_m", "pos RMS (m)", ".4f"),
     ("pos_max_m", "pos max (m)", ".4f"),

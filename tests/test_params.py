@@ -417,6 +417,7 @@ def test_builtin_scenario_list():
         "flight-independent-6d",
         "hover",
         "hover-uncertain",
+        "hover-uncertain-reverse",
         "hover-wind",
         "independent-6d",
         "independent-6d-payload",
