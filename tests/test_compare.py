@@ -91,17 +91,18 @@ def compare_dir(tmp_path_factory):
 def test_report_files_and_one_row_per_run(compare_dir):
     out, stdout, _ = compare_dir
     rows = list(csv.DictReader((out / "results.csv").open()))
-    # hover has no random element: one seed; hover-wind: two seeds; two controllers each
+    # hover has no random element: one seed; hover-wind: two seeds; the three default controllers each
     assert [(r["scenario"], r["seed"], r["controller"]) for r in rows] == [
-        ("hover", "0", "tlc"), ("hover", "0", "mpc"),
-        ("hover-wind", "0", "tlc"), ("hover-wind", "0", "mpc"),
-        ("hover-wind", "1", "tlc"), ("hover-wind", "1", "mpc"),
+        ("hover", "0", "tlc"), ("hover", "0", "mpc"), ("hover", "0", "mpc-of"),
+        ("hover-wind", "0", "tlc"), ("hover-wind", "0", "mpc"), ("hover-wind", "0", "mpc-of"),
+        ("hover-wind", "1", "tlc"), ("hover-wind", "1", "mpc"), ("hover-wind", "1", "mpc-of"),
     ]  # fmt: skip
-    for name in ("hover_tlc_tracking.png", "hover_mpc_tracking.png", "hover_errors.png", "hover-wind_errors.png"):
+    for name in ("hover_tlc_tracking.png", "hover_mpc_tracking.png", "hover_mpc-of_tracking.png", "hover_errors.png",
+                 "hover-wind_errors.png"):  # fmt: skip
         assert (out / "figures" / name).stat().st_size > 20_000
     report = (out / "report.md").read_text()
-    assert "| pos RMS (m) |" in report and "| mpc / tlc |" in report
-    assert "report:" in stdout and "6 runs, 0 stopped early" in stdout
+    assert "| pos RMS (m) |" in report and "| mpc / tlc | mpc-of / tlc |" in report
+    assert "report:" in stdout and "9 runs, 0 stopped early" in stdout
 
 
 @pytest.mark.slow
@@ -144,21 +145,24 @@ def _call(calls: list[dict], scenario: str, controller: str, k: int) -> dict:
 
 @pytest.mark.slow
 def test_both_controllers_of_a_seed_get_the_same_seeds_disturbance_and_noise(compare_dir):
-    """hover-wind.yaml sets disturbance seed 7 and noise seed 11; seed index s offsets both by s. For each s both
-    controllers' runs get those seeds (in the run and in the log's meta) and their disturbance sources and
-    sensors output the same signals, sample for sample."""
+    """hover-wind.yaml sets disturbance seed 7 and noise seed 11; seed index s offsets both by s. For each s the
+    TLC's run and each MPC's get those seeds (in the run and in the log's meta) and their disturbance sources
+    and sensors output the same signals, sample for sample."""
     out, _, calls = compare_dir
-    assert len(calls) == 6
+    assert len(calls) == 9
     for s in (0, 1):
-        a, b = _call(calls, "hover-wind", "tlc", s), _call(calls, "hover-wind", "mpc", s)
-        assert (a["disturbance_seed"], a["noise_seed"]) == (b["disturbance_seed"], b["noise_seed"]) == (7 + s, 11 + s)
-        np.testing.assert_array_equal(a["disturbance"], b["disturbance"])
-        np.testing.assert_array_equal(a["noise"], b["noise"])
-        metas = [load_log(out / "logs" / f"hover-wind_seed{s}_{c}.npz").meta["scenario"] for c in ("tlc", "mpc")]
-        assert metas[0]["disturbance"] == metas[1]["disturbance"] and metas[0]["noise"] == metas[1]["noise"]
-        assert metas[0]["disturbance"]["seed"] == 7 + s and metas[0]["noise"]["seed"] == 11 + s
-    # hover has neither: one seed, no disturbance source, no sensor noise, for both controllers
-    for c in ("tlc", "mpc"):
+        for mpc in ("mpc", "mpc-of"):
+            a, b = _call(calls, "hover-wind", "tlc", s), _call(calls, "hover-wind", mpc, s)
+            assert (
+                (a["disturbance_seed"], a["noise_seed"]) == (b["disturbance_seed"], b["noise_seed"]) == (7 + s, 11 + s)
+            )
+            np.testing.assert_array_equal(a["disturbance"], b["disturbance"])
+            np.testing.assert_array_equal(a["noise"], b["noise"])
+            metas = [load_log(out / "logs" / f"hover-wind_seed{s}_{c}.npz").meta["scenario"] for c in ("tlc", mpc)]
+            assert metas[0]["disturbance"] == metas[1]["disturbance"] and metas[0]["noise"] == metas[1]["noise"]
+            assert metas[0]["disturbance"]["seed"] == 7 + s and metas[0]["noise"]["seed"] == 11 + s
+    # hover has neither: one seed, no disturbance source, no sensor noise, for every controller
+    for c in ("tlc", "mpc", "mpc-of"):
         h = _call(calls, "hover", c, 0)
         assert h["disturbance"] is None and h["noise"] is None
 
