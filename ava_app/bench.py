@@ -8,14 +8,19 @@ ratios, the table and the JSON, and runs them all (:func:`run_bench`):
   simulated plant at the default loop rates, for ring assemblies of n sub-aircraft
   (:func:`diagrams.bench.ring_assembly`), and the cost per simulated second per sub-aircraft, with the scaling
   exponent of the cost per simulated second in n (a log-log least-squares slope; 1 = linear);
+- each RTF as a share of the callback floor measured in the same run (:func:`diagrams.bench.callback_floor`:
+  the same loop's callbacks with no work in them), so a figure does not move with the machine's speed;
+- the CAN SIL's real-time factor at n = 3 (:func:`diagrams.bench.sil_loop`: bridge, codec and emulated nodes on
+  python-can's virtual bus);
 - the TLC's step time in that loop (its periodic update, port evaluations included);
 - the MPC's step time (median, p99), driven with the states of a closed-loop run;
 - the CAN codec's encode + decode throughput per message type and the bridge's latencies on
   python-can's virtual bus;
 - optionally (``--profile``) a cProfile of the n = 3 closed loop: where the time goes, per file.
 
-Targets (:data:`TARGETS`): the issue's (RTF >= 50 at n = 3, >= 5 at n = 24, cost growing no
-faster than linearly in n), the MPC's (median 1 ms, p99 3 ms, from ``benchmarks/mpc_step.py``), and
+Targets (:data:`TARGETS`): issue #6's (RTF >= 50 at n = 3, >= 5 at n = 24, cost growing no
+faster than linearly in n), issue #16's (RTF >= 0.5 x the floor at n = 3 and >= 0.4 x at n = 24, the SIL
+>= 3x real time at n = 3), the MPC's (median 1 ms, p99 3 ms, from ``benchmarks/mpc_step.py``), and
 ours where the issue gives none (stated with their reason in :data:`TARGETS`).
 """
 
@@ -32,7 +37,7 @@ import numpy as np
 
 from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
-from diagrams.bench import callback_floor, closed_loop, closed_loop_states, profile_closed_loop
+from diagrams.bench import callback_floor, closed_loop, closed_loop_states, profile_closed_loop, sil_loop
 from hardware_interface.bench import can_throughput, setpoint_latency, telemetry_latency
 from mpc import load_mpc_config
 from mpc.bench import step_times
@@ -41,6 +46,10 @@ from mpc.bench import step_times
 TARGETS: dict[str, tuple[float, str, str, str]] = {
     "rtf_n3": (50.0, "min", "sim s / wall s", "issue #6"),
     "rtf_n24": (5.0, "min", "sim s / wall s", "issue #6"),
+    # the RTF as a share of the callback floor measured in the same run (the loop's work against its structure)
+    "floor_ratio_n3": (0.5, "min", "", "issue #16"),
+    "floor_ratio_n24": (0.4, "min", "", "issue #16"),
+    "sil_rtf_n3": (3.0, "min", "sim s / wall s", "issue #16: the hardware loop keeps margin on a slower computer"),
     "cost_exponent": (1.0, "max", "", "issue #6: cost per simulated second no faster than linear in n"),
     "tlc_step_median_ms": (0.1, "max", "ms", "ours: 1.3 % of its 1/128 s period, headroom on a Jetson Nano"),
     "mpc_step_median_ms": (1.0, "max", "ms", "issue #3"),
@@ -124,6 +133,15 @@ def run_bench(
         for f in out["floor"]:
             info(f"floor_rtf_n{f['n']}", f"RTF of the callbacks alone (no work in them), n = {f['n']}", f["rtf"],
                  "sim s / wall s")  # fmt: skip
+        floors = {f["n"]: f["rtf"] for f in out["floor"]}
+        for c in out["closed_loop"]:
+            n = c["n"]
+            c["floor_ratio"] = c["rtf"] / floors[n]
+            label = f"RTF / the floor's RTF, n = {n}"
+            if f"floor_ratio_n{n}" in TARGETS:
+                fig(f"floor_ratio_n{n}", label, c["floor_ratio"])
+            else:
+                info(f"floor_ratio_n{n}", label, c["floor_ratio"], "")
         for c in out["closed_loop"]:
             info(f"cost_n{c['n']}", f"cost per sim s per sub-aircraft, n = {c['n']}",
                  c["cost_ms_per_sim_s_per_sub"], "ms")  # fmt: skip
@@ -140,6 +158,10 @@ def run_bench(
         c3 = out["closed_loop"][0]
         fig("tlc_step_median_ms", f"TLC step, median (n = {c3['n']})", c3["tlc_step_median_ms"])
         info("tlc_step_p99_ms", f"TLC step, p99 (n = {c3['n']})", c3["tlc_step_p99_ms"], "ms")
+    if "sil" not in skip:
+        say(f"CAN SIL, n = 3, {duration:g} s of hover")
+        out["sil"] = sil_loop(3, duration)
+        fig("sil_rtf_n3", "CAN SIL real-time factor, n = 3 (virtual bus)", out["sil"]["rtf"])
     if "mpc" not in skip:
         say(f"MPC, {mpc_steps_n} steps")
         m = out["mpc"] = mpc_steps(mpc_steps_n)
@@ -199,6 +221,7 @@ def format_table(result: dict[str, Any]) -> str:
                   "with no work in them (diagrams.bench.callback_floor):"]  # fmt: skip
         lines.append(
             "     n  sim s  wall s  build s     RTF  ms / sim s  ms / sim s / sub  TLC step med / p99 (ms)  floor RTF"
+            "  RTF / floor"
         )
         floors = {f["n"]: f["rtf"] for f in result.get("floor", [])}
         for c in loop:
@@ -206,6 +229,7 @@ def format_table(result: dict[str, Any]) -> str:
                 f"  {c['n']:>4}  {c['sim_s']:>5.2f}  {c['wall_s']:>6.2f}  {c['build_s']:>7.2f}  {c['rtf']:>6.2f}"
                 f"  {c['cost_ms_per_sim_s']:>10.1f}  {c['cost_ms_per_sim_s_per_sub']:>16.2f}"
                 f"  {c['tlc_step_median_ms']:>11.3f} / {c['tlc_step_p99_ms']:.3f}  {floors.get(c['n'], math.nan):>9.1f}"
+                f"  {c.get('floor_ratio', math.nan):>11.3f}"
             )
     prof = result.get("profile")
     if prof:

@@ -32,6 +32,7 @@ __all__ = [
     "ring_assembly",
     "closed_loop",
     "callback_floor",
+    "sil_loop",
     "profile_closed_loop",
     "closed_loop_states",
 ]
@@ -98,6 +99,16 @@ def closed_loop(n: int, duration: float, scenario: str = "hover") -> dict[str, A
         "tlc_step_median_ms": float(np.median(steps)),
         "tlc_step_p99_ms": float(np.percentile(steps, 99)),
     }
+
+
+def sil_loop(n: int, duration: float, scenario: str = "hover") -> dict[str, Any]:
+    """One TLC run of ``scenario`` on :func:`ring_assembly` ``(n)`` in the CAN SIL (the bridge, the codec and one
+    emulated PX4 node per quadrotor over python-can's ``virtual`` bus), as fast as it goes: its RTF."""
+    r = run_simulation(ring_assembly(n), load_scenario(scenario), "tlc", "can", duration=duration)
+    if not r.ok:
+        raise AvaInputError(f"bench: the n = {n} SIL loop stopped early: {r.message}")
+    return {"n": n, "sim_s": r.sim_time, "wall_s": r.wall_time, "rtf": r.sim_time / r.wall_time,
+            "pos_rms_m": r.summary["pos_rms_m"]}  # fmt: skip
 
 
 def callback_floor(n: int, duration: float = 2.0) -> dict[str, Any]:

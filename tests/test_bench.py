@@ -69,7 +69,8 @@ def test_bench_cli_table_and_json(tmp_path):
     assert proc.returncode == 0, proc.stderr
     res = json.loads(out.read_text())
     figs = {f["name"]: f for f in res["figures"]}
-    for name in ("rtf_n3", "cost_exponent", "tlc_step_median_ms", "mpc_step_median_ms", "mpc_step_p99_ms",
+    for name in ("rtf_n3", "floor_ratio_n3", "sil_rtf_n3", "cost_exponent", "tlc_step_median_ms", "mpc_step_median_ms",
+                 "mpc_step_p99_ms",
                  "can_codec_frames_per_s", "can_setpoint_latency_p99_us", "can_telemetry_latency_p99_us"):  # fmt: skip
         f = figs[name]
         assert f["target"] == TARGETS[name][0]
@@ -87,6 +88,17 @@ def test_bench_cli_table_and_json(tmp_path):
     assert set(floor) == {3, 6} and figs["floor_rtf_n3"]["value"] == floor[3]["rtf"]
     for f in floor.values():  # the callbacks alone, no work in them: the same clock, so cost x RTF = 1000
         assert f["cost_ms_per_sim_s"] * f["rtf"] == pytest.approx(1e3)
+    # each RTF against the floor of the same run: n = 3 has issue #16's target (0.5), n = 6 none
+    for c in loop:
+        assert c["floor_ratio"] == c["rtf"] / floor[c["n"]]["rtf"]
+    assert figs["floor_ratio_n3"]["value"] == loop[0]["floor_ratio"] and figs["floor_ratio_n3"]["target"] == 0.5
+    assert figs["floor_ratio_n6"]["target"] is None
+    assert 0.0 < loop[0]["floor_ratio"] < 1.0  # the loop with its work is slower than its bare callbacks
+    # the CAN SIL at n = 3 over the virtual bus, with its target (3x real time)
+    sil = res["sil"]
+    assert sil["n"] == 3 and sil["sim_s"] == pytest.approx(0.25) and sil["rtf"] == sil["sim_s"] / sil["wall_s"]
+    assert sil["pos_rms_m"] < 0.25  # it flew
+    assert figs["sil_rtf_n3"]["value"] == sil["rtf"] and figs["sil_rtf_n3"]["target"] == 3.0
     e = scaling_exponent([3, 6], [c["cost_ms_per_sim_s"] for c in loop])
     assert figs["cost_exponent"]["value"] == pytest.approx(e)
     assert res["mpc"]["steps"] == 15 and res["mpc"]["fallbacks"] == 0

@@ -24,7 +24,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=positive_float, default=4.0, help="simulated s per closed-loop run (default 4)")
     p.add_argument("--mpc-steps", type=positive_int, default=200, help="MPC steps timed (default 200)")
     p.add_argument("--can-frames", type=positive_int, default=20000, help="frames per CAN message type (default 20000)")
-    p.add_argument("--skip", nargs="+", default=[], choices=["loop", "mpc", "can"], help="parts to leave out")
+    p.add_argument("--skip", nargs="+", default=[], choices=["loop", "sil", "mpc", "can"], help="parts to leave out")
     p.add_argument("--profile", action="store_true", help="also profile the n = 3 closed loop (cProfile)")
     p.add_argument("--json", type=Path, metavar="OUT.json", help="write the figures as JSON")
     p.add_argument("--quiet", action="store_true", help="do not say what is running")
