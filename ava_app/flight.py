@@ -26,7 +26,7 @@ from ava_drake.errors import AvaInputError
 from ava_drake.metrics import tracking_errors
 from ava_drake.params import Assembly
 from ava_drake.scenarios import Scenario
-from diagrams.builder import build_diagram
+from diagrams.builder import MPC_CONTROLLERS, build_diagram
 from diagrams.can_plant import FLIGHT_LOG_COLUMNS
 from hardware_interface.bus import CanLog
 from hardware_interface.fmu import FmuStateSource, MavlinkLink
@@ -131,9 +131,6 @@ def _track_errors(log: dict[str, np.ndarray], scenario: Scenario) -> dict[str, f
         "pos_rms_m": float(np.sqrt(np.mean(ep**2))), "att_rms_deg": float(np.sqrt(np.mean(eR**2))),
         "pos_max_m": float(ep.max()), "att_max_deg": float(eR.max()), "t0": t0, "t1": t1,
     }  # fmt: skip
-
-
-MPC_CONTROLLERS = ("mpc", "mpc-of")  # the controllers that take a compute_delay (mpc.MpcController)
 
 
 def fly(

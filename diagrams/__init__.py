@@ -7,7 +7,7 @@
 - ``bench``: the closed loop's speed figures (``ava bench``).
 """
 
-from .builder import CONTROLLERS, PLANTS, AvaDiagram, build_diagram
+from .builder import CONTROLLERS, MPC_CONTROLLERS, PLANTS, AvaDiagram, build_diagram
 from .logfile import LogFile, load_log, save_log
 from .plants import PlantPorts
 from .run import (
@@ -25,6 +25,7 @@ __all__ = [
     "AvaDiagram",
     "PlantPorts",
     "CONTROLLERS",
+    "MPC_CONTROLLERS",
     "PLANTS",
     "run_simulation",
     "run_diagram",

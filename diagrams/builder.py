@@ -74,6 +74,7 @@ CONTROLLERS: dict[str, Callable[..., LeafSystem]] = {
     "mpc": _mpc_factory,  # the paper's plain LTV-MPC (no integral action)
     "mpc-of": _mpc_of_factory,  # the LTV-MPC with a disturbance estimate and steady-state target: offset-free
 }
+MPC_CONTROLLERS = ("mpc", "mpc-of")  # the controllers that take controller_options (mpc.MpcController: compute_delay)
 
 
 PLANTS: dict[str, Callable[..., PlantPorts]] = {

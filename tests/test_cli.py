@@ -124,6 +124,32 @@ def test_unknown_controller(ava, tmp_path):
     _assert_one_line_error(proc, "argument --controller: invalid choice: 'foo'", "'tlc'")
 
 
+@pytest.mark.parametrize("value", ["soon", "-0.001", "inf"])
+def test_bad_compute_delay(ava, tmp_path, value):
+    proc = ava(["sim", "--controller", "mpc", "--compute-delay", value, "--quiet"])
+    _assert_one_line_error(proc, f"argument --compute-delay: '{value}': give 'measured' or a delay in seconds >= 0")
+
+
+def test_compute_delay_is_refused_for_the_tlc(ava, tmp_path):
+    proc = ava(["sim", "--compute-delay", "0.005", "--quiet"])
+    _assert_one_line_error(proc, "--compute-delay is for the MPCs (mpc, mpc-of), not the controller 'tlc'")
+
+
+def test_sim_mpc_with_a_delay_past_its_period_counts_every_overrun(ava, tmp_path):
+    """0.016 s >= the MPC's 1/64 s period: every periodic update of 0.5 s (t = 0, 1/64, .., 31/64) overruns and
+    applies the previous plan's input; the initialisation update has no deadline. 33 steps, 32 overruns, and
+    the run still completes (the previous plans hold it)."""
+    proc = ava(["sim", "--controller", "mpc", "--duration", "0.5", "--compute-delay", "0.016", "--quiet"])
+    assert proc.returncode == 0, proc.stderr
+    s = _summary(proc.stdout)
+    assert s["MPC steps / QP fallbacks / overruns"] == [33.0, 0.0, 32.0]
+    median, p99 = s["MPC step median / p99 (ms)"]
+    assert 0 < median <= p99
+    # without the delay: the same steps, none overrun
+    s0 = _summary(ava(["sim", "--controller", "mpc", "--duration", "0.5", "--quiet"]).stdout)
+    assert s0["MPC steps / QP fallbacks / overruns"] == [33.0, 0.0, 0.0]
+
+
 @pytest.mark.slow
 def test_short_hover_run_writes_log_and_plot(tmp_path):
     log, plot = tmp_path / "X.npz", tmp_path / "Y.png"

@@ -39,6 +39,19 @@ def positive_float(s: str) -> float:
     return v
 
 
+def compute_delay_arg(s: str) -> float | str:
+    """argparse type: ``measured`` (each MPC step's own wall time) or a delay in seconds >= 0."""
+    if s == "measured":
+        return s
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{s}': give 'measured' or a delay in seconds >= 0") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"'{s}': give 'measured' or a delay in seconds >= 0")
+    return v
+
+
 def positive_int(s: str) -> int:
     """argparse type: a whole number >= 1."""
     try:

@@ -14,9 +14,9 @@ from ava_drake.params import load_assembly
 from ava_drake.plotting import plot_tracking
 from ava_drake.scenarios import load_scenario
 from ava_drake.visualization import record_to_html, start_recording
-from diagrams import CONTROLLERS, run_simulation, save_log
+from diagrams import CONTROLLERS, MPC_CONTROLLERS, run_simulation, save_log
 
-from ._args import EXIT_CODES_HELP, EXIT_DIVERGED, EXIT_OK, check_out, positive_float
+from ._args import EXIT_CODES_HELP, EXIT_DIVERGED, EXIT_OK, check_out, compute_delay_arg, positive_float
 
 
 def add(sub: argparse._SubParsersAction) -> None:
@@ -38,6 +38,13 @@ def add(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--allocator", default="pinv", choices=["pinv", "bounded"], help="wrench allocation (default pinv)")
     p.add_argument("--duration", type=positive_float, help="simulated time, s (default: the scenario's)")
+    p.add_argument(
+        "--compute-delay",
+        type=compute_delay_arg,
+        metavar="S|measured",
+        help="the MPCs only: apply each step's wrench this many seconds late, or after its own measured wall time, "
+        "as on the aircraft (a step past its period is an overrun: the previous plan's input, counted)",
+    )
     p.add_argument("--log", type=Path, metavar="OUT.npz", help="write the log (.npz)")
     p.add_argument("--plot", type=Path, metavar="OUT.png", help="write tracking plots (.png)")
     p.add_argument("--meshcat", action="store_true", help="show it live in Meshcat (runs at real time)")
@@ -46,7 +53,8 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _fmt_summary(s: dict) -> str:
+def _fmt_summary(s: dict, mpc: dict | None = None) -> str:
+    """The summary's lines; ``mpc``: the MPC's statistics (``ControllerStatistics.summary()``), for an MPC run."""
     rows = [
         ("position error, RMS / max (m)", f"{s['pos_rms_m']:.4f} / {s['pos_max_m']:.4f}"),
         ("  last 20 %, RMS / max (m)", f"{s['pos_rms_last20_m']:.4f} / {s['pos_max_last20_m']:.4f}"),
@@ -72,6 +80,14 @@ def _fmt_summary(s: dict) -> str:
         ("simulated / wall time (s)", f"{s['sim_time_s']:.2f} / {s['wall_time_s']:.2f}"),
         ("real-time factor", f"{s['realtime_factor']:.2f}"),
     ]
+    if mpc is not None:
+        rows += [
+            ("MPC steps / QP fallbacks / overruns", f"{mpc['steps']} / {mpc['fallbacks']} / {mpc['overruns']}"),
+            (
+                "MPC step median / p99 (ms)",
+                f"{1e3 * mpc['step_time_median_s']:.3f} / {1e3 * mpc['step_time_p99_s']:.3f}",
+            ),
+        ]
     w = max(len(r[0]) for r in rows)
     return "\n".join(f"  {k:<{w}}  {v}" for k, v in rows)
 
@@ -85,6 +101,10 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
         scenario = scenario.with_duration(args.duration)
+    if args.compute_delay is not None and args.controller not in MPC_CONTROLLERS:
+        raise AvaInputError(
+            f"--compute-delay is for the MPCs ({', '.join(MPC_CONTROLLERS)}), not the controller '{args.controller}'"
+        )
     min_duration = 2 * assembly.px4.rate_period
     if scenario.duration < min_duration:
         raise AvaInputError(f"--duration {scenario.duration:g} s is too short: simulate at least {min_duration:g} s")
@@ -116,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
             realtime_rate=1.0 if args.meshcat else 0.0,
             progress=progress,
             allocator=args.allocator,
+            controller_options=None if args.compute_delay is None else {"compute_delay": args.compute_delay},
         )
     finally:
         if bar is not None:
@@ -124,7 +145,8 @@ def run(args: argparse.Namespace) -> int:
     plant = "" if args.plant == "sim" else f" / plant {args.plant}"
     print(f"{assembly.name} / {scenario.name} / {args.controller}{plant}: {result.message}")
     if result.log:
-        print(_fmt_summary(result.summary))
+        mpc = result.controller_statistics.summary() if args.controller in MPC_CONTROLLERS else None
+        print(_fmt_summary(result.summary, mpc))
     if args.log:
         save_log(args.log, result)
         print(f"log: {args.log}")
