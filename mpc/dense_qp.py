@@ -38,7 +38,7 @@ import osqp
 from ava_drake.limits import thrust_polytope
 
 from .condense import Condenser
-from .qp import NDX, NU, QpStart, SolveInfo, thrust_rows
+from .qp import NDX, NU, QpStart, SolveInfo, StageLayout, thrust_rows
 
 __all__ = ["DAQP_TO_OSQP", "CondensedMpcQp"]
 
@@ -80,7 +80,7 @@ class DaqpWorkspace:
             self.max_iter = int(max_iter)
 
 
-class CondensedMpcQp:
+class CondensedMpcQp(StageLayout):
     """The LTV-MPC's QP: Riccati tail, condensed head, DAQP on the screened thrust rows (module docstring)."""
 
     def __init__(
@@ -164,18 +164,6 @@ class CondensedMpcQp:
         self.lo = lo.reshape(Nc, -1)
         self.hi = hi.reshape(Nc, -1)
 
-    def shift_duals(self, y: np.ndarray, stages: int) -> np.ndarray:
-        """Duals ``y`` moved ``stages`` stages earlier (as :meth:`mpc.qp.LtvMpcQp.shift_duals`)."""
-        if stages <= 0:
-            return y
-        N, s = self.N, min(stages, self.N)
-        dyn = y[: self.n_dyn].reshape(N, -1)
-        thr = y[self.n_dyn :].reshape(self.Nc, -1)
-        s = min(s, self.Nc)
-        dyn = np.concatenate([dyn[s:], np.repeat(dyn[-1:], s, axis=0)])
-        thr = np.concatenate([thr[s:], np.repeat(thr[-1:], s, axis=0)])
-        return np.concatenate([dyn.reshape(-1), thr.reshape(-1)])
-
     # ----------------------------------------------------------------- the solve
 
     def _rows_values(self, da: np.ndarray) -> np.ndarray:
@@ -248,7 +236,3 @@ class CondensedMpcQp:
         if lam is not None and sel is not None and np.all(np.isfinite(lam)):
             y[self.n_dyn + sel] = lam
         return _Result(self.condenser.expand(da, self._A, self._B, self._K, self._k), y, ok)
-
-    def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(δX [N,12], δU [N,6] in N and N·m) from z."""
-        return z[: self.nx].reshape(self.N, NDX), z[self.nx :].reshape(self.N, NU) @ self.S.T

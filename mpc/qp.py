@@ -97,7 +97,34 @@ class QpStart:
     rho: float
 
 
-class LtvMpcQp:
+class StageLayout:
+    """The layout both QPs share: z = (δx_1..δx_N, δa_0..δa_{N-1}) and y = (N x 12 dynamics rows, then
+    Nc stages of thrust rows). Uses the QP's ``N``, ``Nc``, ``n_dyn``, ``nx`` and input scaling ``S``."""
+
+    N: int
+    Nc: int
+    n_dyn: int
+    nx: int
+    S: np.ndarray
+
+    def shift_duals(self, y: np.ndarray, stages: int) -> np.ndarray:
+        """Duals ``y`` moved ``stages`` stages earlier, as the plan they belong to was shifted."""
+        if stages <= 0:
+            return y
+        N, s = self.N, min(stages, self.N)
+        dyn = y[: self.n_dyn].reshape(N, -1)
+        thr = y[self.n_dyn :].reshape(self.Nc, -1)
+        s = min(s, self.Nc)
+        dyn = np.concatenate([dyn[s:], np.repeat(dyn[-1:], s, axis=0)])
+        thr = np.concatenate([thr[s:], np.repeat(thr[-1:], s, axis=0)])
+        return np.concatenate([dyn.reshape(-1), thr.reshape(-1)])
+
+    def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(δX [N,12], δU [N,6] in N and N·m) from z."""
+        return z[: self.nx].reshape(self.N, NDX), z[self.nx :].reshape(self.N, NU) @ self.S.T
+
+
+class LtvMpcQp(StageLayout):
     """OSQP wrapper for the LTV-MPC: ``setup`` once, then ``update`` + ``solve`` each step."""
 
     def __init__(
@@ -265,18 +292,6 @@ class LtvMpcQp:
         self.solver.update(Px=self.P.data(Pv), Ax=self.A.data(Av))
         self.solver.update(q=q, l=l, u=u)
 
-    def shift_duals(self, y: np.ndarray, stages: int) -> np.ndarray:
-        """Duals ``y`` moved ``stages`` stages earlier, as the plan they belong to was shifted."""
-        if stages <= 0:
-            return y
-        N, s = self.N, min(stages, self.N)
-        dyn = y[: self.n_dyn].reshape(N, -1)
-        thr = y[self.n_dyn :].reshape(self.Nc, -1)
-        s = min(s, self.Nc)
-        dyn = np.concatenate([dyn[s:], np.repeat(dyn[-1:], s, axis=0)])
-        thr = np.concatenate([thr[s:], np.repeat(thr[-1:], s, axis=0)])
-        return np.concatenate([dyn.reshape(-1), thr.reshape(-1)])
-
     def solve(self, start: QpStart) -> tuple[np.ndarray | None, SolveInfo, QpStart]:
         """Solve from ``start``; returns (z or None, info, where OSQP ended). The status is checked by
         the caller through ``info.solved``; the returned start holds OSQP's last iterate (finite) and rho.
@@ -296,7 +311,3 @@ class LtvMpcQp:
         y = res.y if res.y is not None and np.all(np.isfinite(res.y)) else np.zeros(self.m)
         info = SolveInfo(status, int(res.info.status_val), int(res.info.iter), solved, float(res.info.solve_time))
         return (res.x if solved else None), info, QpStart(x.copy(), y.copy(), self._rho)
-
-    def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(δX [N,12], δU [N,6] in N and N·m) from z."""
-        return z[: self.nx].reshape(self.N, NDX), z[self.nx :].reshape(self.N, NU) @ self.S.T
