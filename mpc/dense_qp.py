@@ -35,8 +35,6 @@ import daqp
 import numpy as np
 import osqp
 
-from ava_drake.limits import thrust_polytope
-
 from .condense import Condenser
 from .qp import NDX, NU, QpStart, SolveInfo, StageLayout, thrust_rows
 
@@ -100,18 +98,9 @@ class CondensedMpcQp(StageLayout):
         max_rounds: int = 4,
         primal_tol: float = 1e-6,
     ):
-        self.N, self.n = N, n_sub
-        self.A_mask = np.ones((NDX, NDX), bool) if A_mask is None else np.asarray(A_mask, bool)
-        self.B_mask = np.ones((NDX, NU), bool) if B_mask is None else np.asarray(B_mask, bool)
-        self.Nc = N if constraint_stages is None else max(1, min(N, int(constraint_stages)))
-        self.nx, self.nu = NDX * N, NU * N
-        self.nz = self.nx + self.nu
-        self.warm = warm_start
-        self.S = np.eye(NU) if input_scale is None else np.asarray(input_scale, dtype=float)
-        self.N_pinv = N_pinv.reshape(n_sub, 3, NU)
-        polys = [thrust_polytope(t, a) for t, a in zip(thrust_max, cone_half_angles, strict=True)]
-        self.n_facets = max(len(p) for p in polys)
-        self.facets = np.array([np.vstack([p, np.repeat(p[-1:], self.n_facets - len(p), axis=0)]) for p in polys])
+        self._layout(
+            N, n_sub, N_pinv, cone_half_angles, thrust_max, warm_start, input_scale, constraint_stages, A_mask, B_mask
+        )
         self.n_dyn = NDX * N
         self.n_thrust_rows = self.Nc * n_sub * (self.n_facets + 1)
         self.m = self.n_dyn + self.n_thrust_rows

@@ -107,6 +107,36 @@ class StageLayout:
     nx: int
     S: np.ndarray
 
+    def _layout(
+        self,
+        N: int,
+        n_sub: int,
+        N_pinv: np.ndarray,
+        cone_half_angles: np.ndarray,
+        thrust_max: np.ndarray,
+        warm_start: bool,
+        input_scale: np.ndarray | None,
+        constraint_stages: int | None,
+        A_mask: np.ndarray | None,
+        B_mask: np.ndarray | None,
+    ) -> None:
+        """The sizes, input scaling, thrust facets and Jacobian masks both QPs are built on."""
+        self.N, self.n = N, n_sub
+        self.Nc = N if constraint_stages is None else max(1, min(N, int(constraint_stages)))
+        self.nx, self.nu = NDX * N, NU * N
+        self.nz = self.nx + self.nu
+        self.warm = warm_start
+        # the QP's input variables are δa = S⁻¹ δu (accelerations, m/s² and rad/s²): with S =
+        # blockdiag(m_t I, M_t) the wrench's newtons and newton-metres do not set the scaling
+        self.S = np.eye(NU) if input_scale is None else np.asarray(input_scale, dtype=float)
+        self.N_pinv = N_pinv.reshape(n_sub, 3, NU)
+        polys = [thrust_polytope(t, a) for t, a in zip(thrust_max, cone_half_angles, strict=True)]
+        self.n_facets = max(len(p) for p in polys)
+        # pad to one row count per sub-aircraft (a repeated facet is harmless)
+        self.facets = np.array([np.vstack([p, np.repeat(p[-1:], self.n_facets - len(p), axis=0)]) for p in polys])
+        self.A_mask = np.ones((NDX, NDX), bool) if A_mask is None else np.asarray(A_mask, bool)
+        self.B_mask = np.ones((NDX, NU), bool) if B_mask is None else np.asarray(B_mask, bool)
+
     def shift_duals(self, y: np.ndarray, stages: int) -> np.ndarray:
         """Duals ``y`` moved ``stages`` stages earlier, as the plan they belong to was shifted."""
         if stages <= 0:
@@ -143,24 +173,12 @@ class LtvMpcQp(StageLayout):
         A_mask: np.ndarray | None = None,
         B_mask: np.ndarray | None = None,
     ):
-        self.N, self.n = N, n_sub
-        self.Nc = N if constraint_stages is None else max(1, min(N, int(constraint_stages)))
-        self.nx, self.nu = NDX * N, NU * N
-        self.nz = self.nx + self.nu
-        self.warm = warm_start
-        # the QP's input variables are δa = S⁻¹ δu (accelerations, m/s² and rad/s²): with S =
-        # blockdiag(m_t I, M_t) the wrench's newtons and newton-metres do not set the scaling
-        self.S = np.eye(NU) if input_scale is None else np.asarray(input_scale, dtype=float)
-        self.N_pinv = N_pinv.reshape(n_sub, 3, NU)
-        polys = [thrust_polytope(t, a) for t, a in zip(thrust_max, cone_half_angles, strict=True)]
-        self.n_facets = max(len(p) for p in polys)
-        # pad to one row count per sub-aircraft (a repeated facet is harmless)
-        self.facets = np.array([np.vstack([p, np.repeat(p[-1:], self.n_facets - len(p), axis=0)]) for p in polys])
+        self._layout(
+            N, n_sub, N_pinv, cone_half_angles, thrust_max, warm_start, input_scale, constraint_stages, A_mask, B_mask
+        )
         ix = lambda k: NDX * (k - 1)  # noqa: E731  δx_k, k = 1..N
         iu = lambda k: self.nx + NU * k  # noqa: E731  δu_k, k = 0..N-1
 
-        self.A_mask = np.ones((NDX, NDX), bool) if A_mask is None else np.asarray(A_mask, bool)
-        self.B_mask = np.ones((NDX, NU), bool) if B_mask is None else np.asarray(B_mask, bool)
         # ---------- P pattern: block diagonal (upper triangle). Stage blocks: J_kᵀ Q J_k with J
         # block-diagonal (I, I, J_r⁻¹, I) and Q diagonal: the diagonal plus the attitude block.
         # The terminal block (Riccati solution) is dense; input blocks 6x6 dense.
