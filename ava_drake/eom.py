@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from .jit import jitable
 from .rotations import cross3
 
 __all__ = [
@@ -135,19 +136,22 @@ def sub_aircraft_angular_acceleration(
 
 # ------------------------------------------------------------- scalar specialisations (the plant's hot path)
 #
-# The same equations as above, for the numpy backend only, on Python floats: a 3x3 matrix is a
+# The same equations as above, for the numpy backend only, on Python floats (and, through ``jitable``, compiled
+# into the plant's kernels, ``ava_drake.systems.plant``): a 3x3 matrix is a
 # row-major 9-sequence, a vector a 3-sequence. For 3-vectors, scalar arithmetic costs a few hundred
 # ns where each numpy call costs about 1 µs, and the plant evaluates these three times per
 # integration step per system. ``tests/test_rotations_eom.py`` checks them against the generic
 # functions to 1e-12.
 
 
+@jitable
 def _mv9(M: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
     m0, m1, m2, m3, m4, m5, m6, m7, m8 = M
     v0, v1, v2 = v
     return m0 * v0 + m1 * v1 + m2 * v2, m3 * v0 + m4 * v1 + m5 * v2, m6 * v0 + m7 * v1 + m8 * v2
 
 
+@jitable
 def sub_aircraft_angular_acceleration_f(
     J: Sequence[float], J_inv: Sequence[float], w_B: Sequence[float], tau_B: Sequence[float], d_B: Any = None
 ) -> tuple[float, float, float]:
@@ -162,6 +166,7 @@ def sub_aircraft_angular_acceleration_f(
     return a[0] + d0, a[1] + d1, a[2] + d2
 
 
+@jitable
 def payload_accelerations_f(
     m_t: float,
     M_t: Sequence[float],
@@ -190,6 +195,7 @@ def payload_accelerations_f(
     return a_W, _mv9(M_t_inv, (r0, r1, r2))
 
 
+@jitable
 def wrench_from_sub_attitudes_f(
     R_WP: Sequence[float], q_subs: Sequence[float], thrust: Sequence[float], l_P: Sequence[Sequence[float]]
 ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -202,7 +208,8 @@ def wrench_from_sub_attitudes_f(
     r0, r1, r2, r3, r4, r5, r6, r7, r8 = R_WP
     stride = len(q_subs) // len(thrust)
     F0 = F1 = F2 = t0 = t1 = t2 = 0.0
-    for i, T in enumerate(thrust):
+    for i in range(len(thrust)):
+        T = thrust[i]
         k = stride * i
         w, x, y, z = q_subs[k], q_subs[k + 1], q_subs[k + 2], q_subs[k + 3]
         s = 2.0 * T / (w * w + x * x + y * y + z * z)
@@ -210,7 +217,7 @@ def wrench_from_sub_attitudes_f(
         Y0 = r0 * z0 + r3 * z1 + r6 * z2  # R_0ᵀ (R_i e3 T_i)
         Y1 = r1 * z0 + r4 * z1 + r7 * z2
         Y2 = r2 * z0 + r5 * z1 + r8 * z2
-        l0, l1, l2 = l_P[i]
+        l0, l1, l2 = l_P[i][0], l_P[i][1], l_P[i][2]
         F0, F1, F2 = F0 + Y0, F1 + Y1, F2 + Y2
         t0, t1, t2 = t0 + (l1 * Y2 - l2 * Y1), t1 + (l2 * Y0 - l0 * Y2), t2 + (l0 * Y1 - l1 * Y0)
     return (F0, F1, F2), (t0, t1, t2)

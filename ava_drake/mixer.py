@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .jit import jitable
+
 ROLL, PITCH, YAW, THRUST_X, THRUST_Y, THRUST_Z = range(6)
 AIRMODES = {"disabled": 0, "roll_pitch": 1, "roll_pitch_yaw": 2}  # MC_AIRMODE 0, 1, 2
 _WEAK = 0.2  # computeDesaturationGain: actuators of weaker effectiveness along a vector are not used to desaturate
@@ -84,29 +86,85 @@ def normalized_mix(B: np.ndarray) -> np.ndarray:
     return mix
 
 
-def _gain(vec: list[float], sp: list[float], lo: list[float], hi: list[float]) -> float:
+@jitable
+def _gain(vec: np.ndarray, sp: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
     """``computeDesaturationGain``: the gain along ``vec`` that removes as much saturation as possible."""
-    k_min = k_max = 0.0
-    for v, s, a, b in zip(vec, sp, lo, hi, strict=True):
+    k_min = 0.0
+    k_max = 0.0
+    for j in range(sp.shape[0]):
+        v = vec[j]
         if abs(v) < _WEAK:
             continue
-        if s < a:
-            k = (a - s) / v
+        s = sp[j]
+        if s < lo[j]:
+            k = (lo[j] - s) / v
             k_min, k_max = min(k_min, k), max(k_max, k)
-        if s > b:
-            k = (b - s) / v
+        if s > hi[j]:
+            k = (hi[j] - s) / v
             k_min, k_max = min(k_min, k), max(k_max, k)
     return k_min + k_max
 
 
-def _desaturate(sp: list[float], vec: list[float], lo: list[float], hi: list[float], increase_only: bool = False):
+@jitable
+def _desaturate(sp: np.ndarray, vec: np.ndarray, lo: np.ndarray, hi: np.ndarray, increase_only: bool) -> np.ndarray:
     """``desaturateActuators``: the gain, then half of what remains; ``increase_only`` refuses a negative gain."""
     g = _gain(vec, sp, lo, hi)
     if increase_only and g < 0.0:
         return sp
-    sp = [s + g * v for s, v in zip(sp, vec, strict=True)]
+    sp = sp + g * vec
     g = 0.5 * _gain(vec, sp, lo, hi)
-    return [s + g * v for s, v in zip(sp, vec, strict=True)]
+    return sp + g * vec
+
+
+@jitable
+def allocate_arrays(
+    mix: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, airmode: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`allocate` on float64 arrays (``mix`` [m, 6] C-contiguous, ``c`` (6), ``lo``, ``hi`` (m)): compiled
+    into the PX4 controller's kernel, plain Python when called from Python."""
+    m = mix.shape[0]
+    thrust_z = np.ascontiguousarray(mix[:, THRUST_Z])
+    yaw = np.ascontiguousarray(mix[:, YAW])
+    sp0 = np.empty(m)
+    if airmode != 2:
+        # the common case first: with the yaw-free mix and the full mix both inside the range, every
+        # desaturation gain below is 0 and the result is the full mix (the same arithmetic, in order)
+        full = np.empty(m)
+        inside = True
+        for i in range(m):
+            s0 = mix[i, 0] * c[0] + mix[i, 1] * c[1] + mix[i, 3] * c[3] + mix[i, 4] * c[4] + mix[i, 5] * c[5]
+            s1 = s0 + mix[i, 2] * c[2]
+            sp0[i], full[i] = s0, s1
+            if s0 < lo[i] or s0 > hi[i] or s1 < lo[i] or s1 > hi[i]:
+                inside = False
+        if inside:
+            return full, full.copy()
+    if airmode == 2:
+        sp = np.empty(m)
+        for i in range(m):
+            sp[i] = (
+                mix[i, 0] * c[0] + mix[i, 1] * c[1] + mix[i, 2] * c[2] + mix[i, 3] * c[3] + mix[i, 4] * c[4]
+                + mix[i, 5] * c[5]
+            )  # fmt: skip
+        sp = _desaturate(sp, thrust_z, lo, hi, False)
+        sp = _desaturate(sp, yaw, lo, hi, False)
+    else:
+        sp = sp0
+        if airmode == 1:
+            sp = _desaturate(sp, thrust_z, lo, hi, False)
+        else:
+            sp = _desaturate(sp, thrust_z, lo, hi, True)  # only reduce the thrust
+            sp = _desaturate(sp, np.ascontiguousarray(mix[:, ROLL]), lo, hi, False)
+            sp = _desaturate(sp, np.ascontiguousarray(mix[:, PITCH]), lo, hi, False)
+        # mixYaw: yaw last, with some headroom at maximum thrust, then the thrust may only be reduced
+        sp = sp + yaw * c[YAW]
+        sp = _desaturate(sp, yaw, lo, hi + (hi - lo) * YAW_HEADROOM, False)
+        sp = _desaturate(sp, thrust_z, lo, hi, True)
+    act = np.empty(m)
+    for i in range(m):
+        s = sp[i]
+        act[i] = lo[i] if s < lo[i] else hi[i] if s > hi[i] else s
+    return act, sp
 
 
 def allocate(mix, control_sp, lo, hi, airmode: int = 0) -> tuple[list[float], list[float]]:
@@ -114,44 +172,14 @@ def allocate(mix, control_sp, lo, hi, airmode: int = 0) -> tuple[list[float], li
 
     ``mix`` [m, 6] (array or nested lists), ``control_sp`` (6): PX4's control setpoint, FRD (normalised torques;
     thrust along −z, negative up); ``lo``, ``hi`` (m): the actuator range; ``airmode``: 0 disabled, 1 roll/pitch,
-    2 roll/pitch/yaw (``MC_AIRMODE``). Scalar Python code: it runs in every rate-loop tick of every sub-aircraft.
+    2 roll/pitch/yaw (``MC_AIRMODE``). The arithmetic is :func:`allocate_arrays`', which the PX4 controller's
+    compiled kernel runs in every rate-loop tick of every sub-aircraft.
     """
-    rows = mix.tolist() if isinstance(mix, np.ndarray) else mix
-    c = [float(v) for v in control_sp]
-    lo = [float(v) for v in lo]
-    hi = [float(v) for v in hi]
-    thrust_z = [r[THRUST_Z] for r in rows]
-    yaw = [r[YAW] for r in rows]
-    if airmode != 2:
-        # the common case first: with the yaw-free mix and the full mix both inside the range, every
-        # desaturation gain below is 0 and the result is the full mix (the same arithmetic, in order)
-        c0, c1, c2, c3, c4, c5 = c
-        sp0 = [r[0] * c0 + r[1] * c1 + r[3] * c3 + r[4] * c4 + r[5] * c5 for r in rows]
-        full = [s + r[2] * c2 for s, r in zip(sp0, rows, strict=True)]
-        inside = True
-        for s0, s1, a, b in zip(sp0, full, lo, hi, strict=True):
-            if s0 < a or s0 > b or s1 < a or s1 > b:
-                inside = False
-                break
-        if inside:
-            return full, full
-    if airmode == 2:
-        sp = [r[0] * c[0] + r[1] * c[1] + r[2] * c[2] + r[3] * c[3] + r[4] * c[4] + r[5] * c[5] for r in rows]
-        sp = _desaturate(sp, thrust_z, lo, hi)
-        sp = _desaturate(sp, yaw, lo, hi)
-    else:
-        sp = sp0
-        if airmode == 1:
-            sp = _desaturate(sp, thrust_z, lo, hi)
-        else:
-            sp = _desaturate(sp, thrust_z, lo, hi, increase_only=True)  # only reduce the thrust
-            sp = _desaturate(sp, [r[ROLL] for r in rows], lo, hi)
-            sp = _desaturate(sp, [r[PITCH] for r in rows], lo, hi)
-        # mixYaw: yaw last, with some headroom at maximum thrust, then the thrust may only be reduced
-        sp = [s + y * c[YAW] for s, y in zip(sp, yaw, strict=True)]
-        sp = _desaturate(sp, yaw, lo, [b + (b - a) * YAW_HEADROOM for a, b in zip(lo, hi, strict=True)])
-        sp = _desaturate(sp, thrust_z, lo, hi, increase_only=True)
-    return [a if s < a else b if s > b else s for s, a, b in zip(sp, lo, hi, strict=True)], sp
+    act, sp = allocate_arrays(
+        np.ascontiguousarray(mix, dtype=float), np.asarray(control_sp, dtype=float),
+        np.asarray(lo, dtype=float), np.asarray(hi, dtype=float), int(airmode),
+    )  # fmt: skip
+    return act.tolist(), sp.tolist()
 
 
 def thrust_curve(x: np.ndarray | float, factor: float) -> np.ndarray | float:

@@ -23,6 +23,8 @@ import numpy as np
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RollPitchYaw, RotationMatrix
 
+from .jit import jitable
+
 # ENU <-> NED swaps x and y and negates z; FLU <-> FRD negates y and z (DESIGN.md §2, as MAVROS). Each is
 # a rotation (det +1) and its own inverse: R_NED_ENU = R_ENU_NED, R_FRD_FLU = R_FLU_FRD.
 R_NED_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -38,6 +40,7 @@ __all__ = [
     "quat_normalize_f",
     "quat_from_two_vectors_f",
     "quat_derivative_f",
+    "rotmat_to_quat_f",
     "quat_conjugate",
     "quat_normalize",
     "quat_to_rotmat",
@@ -84,6 +87,7 @@ def quat_multiply(q: np.ndarray, r: np.ndarray) -> np.ndarray:
     return np.array(quat_multiply_f(as_floats(q), as_floats(r)))
 
 
+@jitable
 def quat_multiply_f(q: Sequence[float], r: Sequence[float]) -> tuple[float, float, float, float]:
     """:func:`quat_multiply` on Python floats (a 4-tuple in, a 4-tuple out)."""
     w0, x0, y0, z0 = q
@@ -101,31 +105,42 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
     return np.array([q[0], -q[1], -q[2], -q[3]])
 
 
+@jitable
 def quat_normalize_f(q: Sequence[float]) -> tuple[float, float, float, float]:
     """:func:`quat_normalize` on Python floats."""
     w, x, y, z = q
     n = math.sqrt(w * w + x * x + y * y + z * z)
-    if not math.isfinite(n) or n < 1e-12:
-        raise ValueError(f"quaternion {list(q)} cannot be normalised (norm {n})")
+    if not math.isfinite(n) or n < 1e-12:  # a constant message: the compiled kernels raise it too
+        raise ValueError("a quaternion cannot be normalised: its norm is zero, below 1e-12 or not finite")
     return w / n, x / n, y / n, z / n
 
 
 def quat_normalize(q: np.ndarray) -> np.ndarray:
-    """``q / |q|``; raises ValueError on a zero or non-finite quaternion."""
-    return np.array(quat_normalize_f(as_floats(q)))
+    """``q / |q|``; raises ValueError on a zero or non-finite quaternion (naming it and its norm)."""
+    qf = as_floats(q)
+    n = math.sqrt(sum(v * v for v in qf))
+    if not math.isfinite(n) or n < 1e-12:
+        raise ValueError(f"quaternion {list(qf)} cannot be normalised (norm {n})")
+    return np.array(quat_normalize_f(qf))
 
 
 def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a (w, x, y, z) quaternion (normalised first)."""
-    return np.array(quat_to_rotmat_f(as_floats(q))).reshape(3, 3)
+    """Rotation matrix of a (w, x, y, z) quaternion (normalised first); raises ValueError naming a zero or
+    non-finite quaternion and its norm."""
+    qf = as_floats(q)
+    n2 = sum(v * v for v in qf)
+    if not (1e-24 <= n2 < math.inf):
+        raise ValueError(f"quaternion {list(qf)} cannot be normalised (norm {math.sqrt(n2) if n2 >= 0 else n2})")
+    return np.array(quat_to_rotmat_f(qf)).reshape(3, 3)
 
 
+@jitable
 def quat_to_rotmat_f(q: Sequence[float]) -> tuple[float, ...]:
     """:func:`quat_to_rotmat` on Python floats: the matrix row-major as a 9-tuple."""
     w, x, y, z = q
     n2 = w * w + x * x + y * y + z * z
-    if not (1e-24 <= n2 < math.inf):
-        raise ValueError(f"quaternion {list(q)} cannot be normalised (norm {math.sqrt(n2) if n2 >= 0 else n2})")
+    if not (1e-24 <= n2 < math.inf):  # a constant message: the compiled kernels raise it too
+        raise ValueError("a quaternion cannot be normalised: its norm is zero, below 1e-12 or not finite")
     s = 2.0 / n2
     return (
         1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y),
@@ -137,10 +152,18 @@ def quat_to_rotmat_f(q: Sequence[float]) -> tuple[float, ...]:
 def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
     """(w, x, y, z) unit quaternion of a rotation matrix, with w >= 0 (as Drake's, to rounding; tested).
 
-    Shepperd's method (the largest of w, x, y, z is taken from the diagonal), in scalar floats:
-    about 2 µs instead of pydrake's 5 µs.
+    Shepperd's method (:func:`rotmat_to_quat_f`), in scalar floats: about 2 µs instead of pydrake's 5 µs.
     """
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(R, dtype=float).tolist()
+    return np.array(rotmat_to_quat_f(m00, m01, m02, m10, m11, m12, m20, m21, m22))
+
+
+@jitable
+def rotmat_to_quat_f(
+    m00: float, m01: float, m02: float, m10: float, m11: float, m12: float, m20: float, m21: float, m22: float
+) -> tuple[float, float, float, float]:
+    """:func:`rotmat_to_quat` of the matrix given row by row, on floats: the largest of w, x, y, z is taken from the
+    diagonal (Shepperd), the result normalised with w >= 0."""
     tr = m00 + m11 + m22
     if tr >= m00 and tr >= m11 and tr >= m22:
         s = 2.0 * math.sqrt(1.0 + tr)
@@ -157,7 +180,7 @@ def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
     k = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
     if w < 0:
         k = -k
-    return np.array([w * k, x * k, y * k, z * k])
+    return w * k, x * k, y * k, z * k
 
 
 def quat_from_two_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -169,6 +192,7 @@ def quat_from_two_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array(quat_from_two_vectors_f(as_floats(a), as_floats(b)))
 
 
+@jitable
 def quat_from_two_vectors_f(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
     """:func:`quat_from_two_vectors` on Python floats."""
     a0, a1, a2 = a
@@ -239,6 +263,7 @@ def quat_derivative(q: np.ndarray, w_B: np.ndarray) -> np.ndarray:
     return np.array(quat_derivative_f(as_floats(q), as_floats(w_B)))
 
 
+@jitable
 def quat_derivative_f(q: Sequence[float], w_B: Sequence[float]) -> tuple[float, float, float, float]:
     """:func:`quat_derivative` on Python floats."""
     w, x, y, z = q
@@ -256,6 +281,7 @@ def quaternion_object(q: np.ndarray) -> Quaternion:
     return Quaternion(quat_normalize(np.asarray(q, dtype=float)))
 
 
+@jitable
 def quat_z_axis_f(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
     """``R e3`` of the (w, x, y, z) quaternion (normalised first), on Python floats."""
     s = 2.0 / (w * w + x * x + y * y + z * z)

@@ -10,10 +10,11 @@ import osqp
 import scipy.sparse as sp
 from pydrake.systems.framework import LeafSystem
 
+from ..jit import jitable, kernel
 from ..limits import thrust_polytope
 from ..osqp_status import status_name, status_of, usable_solution
 from ..params import Assembly
-from ..rotations import cross3, quat_to_rotmat, rotmat_to_quat, rpy_to_rotmat
+from ..rotations import quat_to_rotmat, rotmat_to_quat, rotmat_to_quat_f, rpy_to_rotmat
 from ..state import PAYLOAD_STATE_SIZE, Q
 
 # Below this thrust (N) the direction of Ȳ_i is meaningless; command the platform normal.
@@ -64,6 +65,7 @@ def outside_limits(Y_P: np.ndarray, lo: np.ndarray, hi: np.ndarray, cos_cone: np
     return False
 
 
+@jitable
 def thrust_vectors_to_setpoints(
     Y_P: np.ndarray, R_WP: np.ndarray, headings: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -75,26 +77,59 @@ def thrust_vectors_to_setpoints(
     x-axis turned by the quadrotor's ``heading_deg`` about the platform normal (``Hx_W``, H the
     payload frame so turned), projected onto the plane normal to the desired thrust axis. If
     that projection degenerates (thrust axis along that x-axis) the turned y-axis ``Hy_W`` is used.
+    Scalar loops over 3-vectors: compiled into :func:`allocation_setpoints`, plain Python from Python.
     """
     n = Y_P.shape[0]
-    T = np.linalg.norm(Y_P, axis=1)
+    T = np.empty(n)
     R_WB_d = np.empty((n, 3, 3))
     for i in range(n):
-        Bz_W = R_WP @ (Y_P[i] / T[i]) if T[i] > _MIN_DIRECTION_THRUST else R_WP[:, 2].copy()
-        c, s = np.cos(headings[i]), np.sin(headings[i])
-        Hx_W = R_WP @ np.array([c, s, 0.0])
-        Bx_W = Hx_W - (Hx_W @ Bz_W) * Bz_W
-        nx = np.linalg.norm(Bx_W)
-        if nx < 0.1:
-            Hy_W = R_WP @ np.array([-s, c, 0.0])
-            By_W = Hy_W - (Hy_W @ Bz_W) * Bz_W
-            By_W /= np.linalg.norm(By_W)
-            Bx_W = cross3(By_W, Bz_W)
+        y0, y1, y2 = Y_P[i, 0], Y_P[i, 1], Y_P[i, 2]
+        T[i] = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+        if T[i] > _MIN_DIRECTION_THRUST:
+            y0, y1, y2 = y0 / T[i], y1 / T[i], y2 / T[i]
         else:
-            Bx_W /= nx
-        By_W = cross3(Bz_W, Bx_W)
-        R_WB_d[i] = np.column_stack([Bx_W, By_W, Bz_W])
+            y0, y1, y2 = 0.0, 0.0, 1.0  # the platform normal
+        z = _mv(R_WP, y0, y1, y2)
+        c, s = math.cos(headings[i]), math.sin(headings[i])
+        h = _mv(R_WP, c, s, 0.0)
+        d = h[0] * z[0] + h[1] * z[1] + h[2] * z[2]
+        bx = (h[0] - d * z[0], h[1] - d * z[1], h[2] - d * z[2])
+        nx = math.sqrt(bx[0] * bx[0] + bx[1] * bx[1] + bx[2] * bx[2])
+        if nx < 0.1:
+            h = _mv(R_WP, -s, c, 0.0)
+            d = h[0] * z[0] + h[1] * z[1] + h[2] * z[2]
+            by = (h[0] - d * z[0], h[1] - d * z[1], h[2] - d * z[2])
+            ny = math.sqrt(by[0] * by[0] + by[1] * by[1] + by[2] * by[2])
+            by = (by[0] / ny, by[1] / ny, by[2] / ny)
+            bx = (by[1] * z[2] - by[2] * z[1], by[2] * z[0] - by[0] * z[2], by[0] * z[1] - by[1] * z[0])
+        else:
+            bx = (bx[0] / nx, bx[1] / nx, bx[2] / nx)
+        by = (z[1] * bx[2] - z[2] * bx[1], z[2] * bx[0] - z[0] * bx[2], z[0] * bx[1] - z[1] * bx[0])
+        for r in range(3):
+            R_WB_d[i, r, 0], R_WB_d[i, r, 1], R_WB_d[i, r, 2] = bx[r], by[r], z[r]
     return T, R_WB_d
+
+
+@jitable
+def _mv(R: np.ndarray, v0: float, v1: float, v2: float) -> tuple[float, float, float]:
+    """R v for a 3x3 array and a 3-vector given as floats."""
+    return (
+        R[0, 0] * v0 + R[0, 1] * v1 + R[0, 2] * v2,
+        R[1, 0] * v0 + R[1, 1] * v1 + R[1, 2] * v2,
+        R[2, 0] * v0 + R[2, 1] * v1 + R[2, 2] * v2,
+    )
+
+
+@kernel
+def allocation_setpoints(Y_P: np.ndarray, R_WP: np.ndarray, headings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T (n), q_WB_d [n, 4]): :func:`thrust_vectors_to_setpoints` with each R̄_i as a quaternion (compiled)."""
+    T, R = thrust_vectors_to_setpoints(Y_P, R_WP, headings)
+    q = np.empty((T.shape[0], 4))
+    for i in range(T.shape[0]):
+        q[i, 0], q[i, 1], q[i, 2], q[i, 3] = rotmat_to_quat_f(
+            R[i, 0, 0], R[i, 0, 1], R[i, 0, 2], R[i, 1, 0], R[i, 1, 1], R[i, 1, 2], R[i, 2, 0], R[i, 2, 1], R[i, 2, 2]
+        )
+    return T, q
 
 
 class PseudoInverseAllocator(LeafSystem):
@@ -142,6 +177,7 @@ class PseudoInverseAllocator(LeafSystem):
         self._n = assembly.n
         self._N_pinv = assembly.N_pinv.copy()
         self._headings = np.array([s.heading for s in assembly.subs])
+        allocation_setpoints(np.zeros((self._n, 3)), np.eye(3), self._headings)  # load the kernel at build time
         self._u_port = self.DeclareVectorInputPort("wrench_command", 6)
         self._x_port = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
         self._avail_port = self.DeclareVectorInputPort("sub_available", self._n)
@@ -178,8 +214,7 @@ class PseudoInverseAllocator(LeafSystem):
             u_held, Y_held = held_wrench(self._N, held, R_WP)
             u = u - u_held
         Y_P = (self._pinv(avail) @ u).reshape(self._n, 3)
-        T, R_WB_d = thrust_vectors_to_setpoints(Y_P, R_WP, self._headings)
-        q_WB_d = np.array([rotmat_to_quat(R) for R in R_WB_d])
+        T, q_WB_d = allocation_setpoints(Y_P, np.ascontiguousarray(R_WP), self._headings)
         if holding:
             apply_held(T, q_WB_d, Y_P, held, Y_held, R_WP, self._headings)
         return T, q_WB_d, Y_P
@@ -392,10 +427,9 @@ class BoundedAllocator(LeafSystem):
             else:
                 r = self._N @ Y_P.reshape(-1) - u
                 sat = float(r @ self._W @ r) > 1e-6 * max(float(u @ self._W @ u), 1.0)
-            T, R_WB_d = thrust_vectors_to_setpoints(Y_P, R_WP, self._headings)
+            T, q_WB_d = allocation_setpoints(np.ascontiguousarray(Y_P), np.ascontiguousarray(R_WP), self._headings)
             # OSQP meets the polytope to its tolerance (1e-5): keep the magnitudes exactly inside the limits
             T = np.where(avail > 0.5, np.clip(T, self._thrust_min, self._thrust_max), 0.0)
-            q_WB_d = np.array([rotmat_to_quat(R) for R in R_WB_d])
             if holding:
                 apply_held(T, q_WB_d, Y_P, held, Y_held, R_WP, self._headings)
             status = np.array([result.status_value, float(result.fallback)])

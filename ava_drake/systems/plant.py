@@ -6,13 +6,68 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, ContinuousStateIndex, LeafSystem
 
 from .. import eom
+from ..jit import kernel
 from ..params import Assembly
 from ..rotations import quat_derivative_f, quat_to_rotmat, quat_to_rotmat_f, quat_z_axes
 from ..state import PAYLOAD_STATE_SIZE, SUB_STATE_SIZE, Q
 
 # Hot path (three derivative evaluations per integration step): the state output ports are Drake's
-# own (DeclareStateOutputPort: no Python callback), parameters are cached as floats, and the
-# 3-vector math runs on Python floats (eom's scalar specialisations); the n-vector parts stay numpy.
+# own (DeclareStateOutputPort: no Python callback), and each derivative is one compiled kernel (below) over
+# eom's scalar specialisations, the same functions Python calls: one Python callback, its port reads and
+# one kernel call per evaluation. An optional input that is not connected enters as zeros (x + 0.0 == x).
+
+
+@kernel
+def payload_derivatives(
+    x: np.ndarray, subs: np.ndarray, thrust: np.ndarray, d: np.ndarray, ts: np.ndarray, m_t: float,
+    M_t: np.ndarray, M_t_inv: np.ndarray, g: float, l_P: np.ndarray,
+) -> np.ndarray:
+    """ẋ (13) of :class:`PayloadDynamics` (compiled): eqs. (4)-(5) from the sub-aircraft states (7n) and thrusts
+    (n, N), the disturbance d_0 (6) and the stops' couple on the platform (3, F1) added to τ_0, then eq. (1).
+    ``M_t``, ``M_t_inv`` row-major (9); ``l_P`` [n, 3], m."""
+    q = (x[3], x[4], x[5], x[6])
+    w = (x[10], x[11], x[12])
+    R9 = quat_to_rotmat_f(q)
+    F0, tau0 = eom.wrench_from_sub_attitudes_f(R9, subs, thrust, l_P)
+    tau0 = (tau0[0] + ts[0], tau0[1] + ts[1], tau0[2] + ts[2])
+    Mt = (M_t[0], M_t[1], M_t[2], M_t[3], M_t[4], M_t[5], M_t[6], M_t[7], M_t[8])
+    Mi = (M_t_inv[0], M_t_inv[1], M_t_inv[2], M_t_inv[3], M_t_inv[4], M_t_inv[5], M_t_inv[6], M_t_inv[7], M_t_inv[8])
+    a_W, alpha_P = eom.payload_accelerations_f(
+        m_t, Mt, Mi, g, R9, w, F0, tau0, (d[0], d[1], d[2]), (d[3], d[4], d[5])
+    )
+    qd = quat_derivative_f(q, w)
+    out = np.empty(13)
+    out[0], out[1], out[2] = x[7], x[8], x[9]
+    out[3], out[4], out[5], out[6] = qd
+    out[7], out[8], out[9] = a_W
+    out[10], out[11], out[12] = alpha_P
+    return out
+
+
+@kernel
+def sub_attitude_derivatives(x: np.ndarray, tau: np.ndarray, ts: np.ndarray, d: np.ndarray, J: np.ndarray,
+                             J_inv: np.ndarray) -> np.ndarray:  # fmt: skip
+    """ẋ (7) of :class:`SubAircraftAttitudeDynamics` (compiled): eq. (3) with the body torque ``tau`` (3, N·m),
+    the stop's couple ``ts`` (3, N·m, world: R_WBᵀ ts is added) and the disturbance ``d`` (3, rad/s²);
+    ``J``, ``J_inv`` row-major (9)."""
+    q = (x[0], x[1], x[2], x[3])
+    w = (x[4], x[5], x[6])
+    t = (tau[0], tau[1], tau[2])
+    if ts[0] != 0.0 or ts[1] != 0.0 or ts[2] != 0.0:  # world frame to body: R_WBᵀ τ
+        r = quat_to_rotmat_f(q)
+        t = (
+            t[0] + (r[0] * ts[0] + r[3] * ts[1] + r[6] * ts[2]),
+            t[1] + (r[1] * ts[0] + r[4] * ts[1] + r[7] * ts[2]),
+            t[2] + (r[2] * ts[0] + r[5] * ts[1] + r[8] * ts[2]),
+        )
+    Jt = (J[0], J[1], J[2], J[3], J[4], J[5], J[6], J[7], J[8])
+    Ji = (J_inv[0], J_inv[1], J_inv[2], J_inv[3], J_inv[4], J_inv[5], J_inv[6], J_inv[7], J_inv[8])
+    alpha = eom.sub_aircraft_angular_acceleration_f(Jt, Ji, w, t, (d[0], d[1], d[2]))
+    qd = quat_derivative_f(q, w)
+    out = np.empty(7)
+    out[0], out[1], out[2], out[3] = qd
+    out[4], out[5], out[6] = alpha
+    return out
 
 
 class PayloadDynamics(LeafSystem):
@@ -62,15 +117,19 @@ class PayloadDynamics(LeafSystem):
         self._m_t = assembly.m_t
         self._M_t = assembly.M_t.copy()
         self._M_t_inv = assembly.M_t_inv.copy()
-        self._l_f = tuple(tuple(r) for r in assembly.l_P.tolist())
-        self._M_t_f = tuple(self._M_t.ravel().tolist())
-        self._M_t_inv_f = tuple(self._M_t_inv.ravel().tolist())
-        self._g = assembly.gravity
+        self._l_P = np.ascontiguousarray(assembly.l_P, dtype=float)  # m, [n, 3]
+        self._M_t_rows = np.ascontiguousarray(self._M_t.ravel())  # kg·m², row-major
+        self._M_t_inv_rows = np.ascontiguousarray(self._M_t_inv.ravel())
+        self._g = float(assembly.gravity)  # m/s²
+        self._zeros6, self._zeros3 = np.zeros(6), np.zeros(3)  # an unconnected optional input (never written)
         x0 = np.zeros(PAYLOAD_STATE_SIZE)
         x0[3] = 1.0
         if initial_state is not None:
             x0 = np.asarray(initial_state, dtype=float)
         self.DeclareContinuousState(BasicVector(x0))
+        # load (or compile) the kernel now, at build time, not inside the first simulated step
+        payload_derivatives(x0.copy(), np.tile([1.0, 0, 0, 0, 0, 0, 0], n), np.zeros(n), self._zeros6, self._zeros3,
+                            self._m_t, self._M_t_rows, self._M_t_inv_rows, self._g, self._l_P)  # fmt: skip
         self._sub_port = self.DeclareVectorInputPort("sub_states", SUB_STATE_SIZE * n)
         self._thrust_port = self.DeclareVectorInputPort("thrust", n)
         self._dist_port = self.DeclareVectorInputPort("disturbance_wrench", 6)
@@ -97,25 +156,16 @@ class PayloadDynamics(LeafSystem):
         return R_WP, np.concatenate([F0, tau0])
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        x = context.get_continuous_state_vector().CopyToVector()
-        xl = x.tolist()
-        # eqs. (4)-(5) in scalar code
-        R9 = quat_to_rotmat_f(xl[3:7])
-        subs = self._sub_port.Eval(context).tolist()
-        F0, tau0 = eom.wrench_from_sub_attitudes_f(R9, subs, self._thrust_port.Eval(context).tolist(), self._l_f)
-        if self._dist_port.HasValue(context):
-            d = self._dist_port.Eval(context).tolist()
-            d_f, d_tau = d[0:3], d[3:6]
-        else:
-            d_f = d_tau = None
-        if self._stop_port.HasValue(context):  # the stops' couple: an internal torque on the platform
-            ts = self._stop_port.Eval(context).tolist()
-            tau0 = [tau0[0] + ts[0], tau0[1] + ts[1], tau0[2] + ts[2]]
-        w = xl[10:13]
-        a_W, alpha_P = eom.payload_accelerations_f(
-            self._m_t, self._M_t_f, self._M_t_inv_f, self._g, R9, w, F0, tau0, d_f, d_tau
-        )
-        derivatives.SetFromVector(np.array([*xl[7:10], *quat_derivative_f(xl[3:7], w), *a_W, *alpha_P]))
+        d = self._dist_port.Eval(context) if self._dist_port.HasValue(context) else self._zeros6
+        # the stops' couple: an internal torque on the platform
+        ts = self._stop_port.Eval(context) if self._stop_port.HasValue(context) else self._zeros3
+        derivatives.SetFromVector(
+            payload_derivatives(
+                context.get_continuous_state_vector().CopyToVector(), self._sub_port.Eval(context),
+                self._thrust_port.Eval(context), d, ts, self._m_t, self._M_t_rows, self._M_t_inv_rows, self._g,
+                self._l_P,
+            )
+        )  # fmt: skip
 
     def _calc_wrench(self, context, output):
         x = context.get_continuous_state_vector().CopyToVector()
@@ -155,24 +205,24 @@ class SubAircraftAttitudeDynamics(LeafSystem):
         self.index = index
         self._J = sub.inertia.copy()
         self._J_inv = np.linalg.inv(self._J)
-        self._J_f = tuple(self._J.ravel().tolist())
-        self._J_inv_f = tuple(self._J_inv.ravel().tolist())
+        self._J_rows = np.ascontiguousarray(self._J.ravel())  # kg·m², row-major
+        self._J_inv_rows = np.ascontiguousarray(self._J_inv.ravel())
+        self._zeros3 = np.zeros(3)  # an unconnected optional input (never written)
         x0 = np.array([1.0, 0, 0, 0, 0, 0, 0]) if initial_state is None else np.asarray(initial_state, float)
         self.DeclareContinuousState(BasicVector(x0))
+        # load (or compile) the kernel now, at build time, not inside the first simulated step
+        sub_attitude_derivatives(x0.copy(), self._zeros3, self._zeros3, self._zeros3, self._J_rows, self._J_inv_rows)
         self._torque_port = self.DeclareVectorInputPort("torque", 3)
         self._dist_port = self.DeclareVectorInputPort("disturbance", 3)
         self._stop_port = self.DeclareVectorInputPort("stop_torque", 3)
         self.DeclareStateOutputPort("sub_state", ContinuousStateIndex(0))
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        x = context.get_continuous_state_vector().CopyToVector().tolist()
-        tau = self._torque_port.Eval(context).tolist()
-        if self._stop_port.HasValue(context):
-            ts = self._stop_port.Eval(context)
-            if ts.any():  # world frame to body: R_WBᵀ τ
-                tb = (quat_to_rotmat(np.array(x[0:4])).T @ ts).tolist()
-                tau = [tau[0] + tb[0], tau[1] + tb[1], tau[2] + tb[2]]
-        d = self._dist_port.Eval(context).tolist() if self._dist_port.HasValue(context) else None
-        w = x[4:7]
-        alpha = eom.sub_aircraft_angular_acceleration_f(self._J_f, self._J_inv_f, w, tau, d)
-        derivatives.SetFromVector(np.array([*quat_derivative_f(x[0:4], w), *alpha]))
+        ts = self._stop_port.Eval(context) if self._stop_port.HasValue(context) else self._zeros3
+        d = self._dist_port.Eval(context) if self._dist_port.HasValue(context) else self._zeros3
+        derivatives.SetFromVector(
+            sub_attitude_derivatives(
+                context.get_continuous_state_vector().CopyToVector(), self._torque_port.Eval(context), ts, d,
+                self._J_rows, self._J_inv_rows,
+            )
+        )

@@ -7,7 +7,8 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from ..mixer import allocate, allocation_scale, thrust_curve_inverse
+from ..jit import jitable, kernel, readonly
+from ..mixer import allocate_arrays, allocation_scale, thrust_curve_inverse
 from ..params import Assembly
 from ..rotations import as_floats, quat_from_two_vectors_f, quat_multiply_f, quat_normalize_f
 from ..state import SUB_STATE_SIZE
@@ -30,6 +31,7 @@ def butterworth2(sample_hz: float, cutoff_hz: float) -> tuple[float, float, floa
     return b0, 2.0 * b0, b0, 2.0 * (ohm * ohm - 1.0) / c, (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c
 
 
+@jitable
 def _lpf2(coef, x: float, d1: float, d2: float) -> tuple[float, float, float]:
     """One step of the Direct Form II filter: (output, new d1, new d2)."""
     b0, b1, b2, a1, a2 = coef
@@ -65,13 +67,15 @@ def yaw_compensated_gains(attitude_p, yaw_weight: float) -> tuple[float, float, 
     return (p[0], p[1], p[2] / w if w > 1e-4 else p[2])
 
 
+@jitable
 def _z_axis(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
     w, x, y, z = q
     return 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
 
 
-def _rate_setpoint_f(q, q_d, attitude_p, yaw_weight: float, rate_limit) -> list[float]:
-    """:func:`px4_attitude_rate_setpoint` on Python floats (the controller's hot path)."""
+@jitable
+def _rate_setpoint_f(q, q_d, attitude_p, yaw_weight: float, rate_limit) -> tuple[float, float, float]:
+    """:func:`px4_attitude_rate_setpoint` on Python floats (4-, 4-, 3-, 3-tuples); compiled into the rate tick."""
     q = quat_normalize_f(q)
     q_d = quat_normalize_f(q_d)
     qd_red = quat_from_two_vectors_f(_z_axis(q), _z_axis(q_d))
@@ -90,7 +94,116 @@ def _rate_setpoint_f(q, q_d, attitude_p, yaw_weight: float, rate_limit) -> list[
     )
     qe = quat_multiply_f((q[0], -q[1], -q[2], -q[3]), qd)
     sign = 2.0 if qe[0] >= 0 else -2.0
-    return [min(max(P * sign * e, -lim), lim) for P, e, lim in zip(attitude_p, qe[1:4], rate_limit, strict=True)]
+    return (
+        min(max(attitude_p[0] * sign * qe[1], -rate_limit[0]), rate_limit[0]),
+        min(max(attitude_p[1] * sign * qe[2], -rate_limit[1]), rate_limit[1]),
+        min(max(attitude_p[2] * sign * qe[3], -rate_limit[2]), rate_limit[2]),
+    )
+
+
+# the rate tick's parameters, one float64 vector (Px4AttitudeController._params):
+_K_DT, _K_DIV, _K_YAW_W, _K_TMAX, _K_TIDLE, _K_IERR, _K_THR_FAC, _K_AIRMODE = range(8)
+_K_ATT_P, _K_RATE_LIM, _K_P, _K_I, _K_D, _K_FF, _K_INT_LIM = (8 + 3 * j for j in range(7))
+_K_GYRO, _K_DTERM = 29, 34  # 5 coefficients each (butterworth2)
+_K_SIZE = 39
+# the tick's output vector: motor command 4, rate setpoint 3, torque setpoint 3, saturated 1, memory
+_O_CMD, _O_RATE, _O_TAU, _O_SAT, _O_MEM = 0, 4, 7, 10, 11
+_O_SIZE = 11 + _MEMORY_SIZE
+
+
+@jitable
+def _rate_axis(w, wdot, w_sp, i_prev, sat_pos, sat_neg, kp, ki, kd, kff, lim, i_err_scale, dt):
+    """One body axis of the rate law: (normalised torque, new integral)."""
+    e = w_sp - w
+    u = kp * e + i_prev - kd * wdot + kff * w_sp
+    # RateControl::updateIntegral: no growth into the allocation's saturation, attenuated, clamped
+    e_i = min(e, 0.0) if sat_pos else e
+    e_i = max(e_i, 0.0) if sat_neg else e_i
+    f = 1.0 - (e_i * i_err_scale) ** 2
+    i = i_prev + (f if f > 0.0 else 0.0) * ki * e_i * dt
+    return u, (lim if i > lim else -lim if i < -lim else i)
+
+
+@kernel
+def px4_rate_tick(
+    m: np.ndarray, x: np.ndarray, q_sp: np.ndarray, t_sp: float, w_sp_held: np.ndarray, k: np.ndarray,
+    mix: np.ndarray, B: np.ndarray, scale: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+) -> np.ndarray:
+    """One rate-loop tick of :class:`Px4AttitudeController` (compiled): the loop's memory ``m`` (26), the measured
+    ``sub_state`` x (7), the attitude setpoint (4, read on attitude ticks only), the thrust setpoint (N), the held
+    rate setpoint (3), the parameters ``k`` and the allocation's ``mix`` [4, 6], ``B`` [6, 4], ``scale`` (3) and
+    motor range ``lo``, ``hi`` (4); returns the ``_O_*`` vector: the new discrete state, every group."""
+    out = np.empty(_O_SIZE)
+    dt = k[_K_DT]
+    tick = int(m[_TICK])
+    first = m[_INIT] == 0.0
+    gyro = (k[_K_GYRO], k[_K_GYRO + 1], k[_K_GYRO + 2], k[_K_GYRO + 3], k[_K_GYRO + 4])
+    dterm = (k[_K_DTERM], k[_K_DTERM + 1], k[_K_DTERM + 2], k[_K_DTERM + 3], k[_K_DTERM + 4])
+    mem = out[_O_MEM:]
+    # gyro and D-term filters (PX4 resets them to the first sample: rate as measured, derivative 0)
+    w_f = np.empty(3)
+    wdot_f = np.empty(3)
+    gs = gyro[0] + gyro[1] + gyro[2]
+    for j in range(3):
+        w_raw = x[4 + j]
+        if first:
+            d1 = d2 = w_raw / gs
+            e1 = e2 = 0.0
+        else:
+            d1, d2 = m[6 + 2 * j], m[7 + 2 * j]
+            e1, e2 = m[12 + 2 * j], m[13 + 2 * j]
+        w_f[j], mem[6 + 2 * j], mem[7 + 2 * j] = _lpf2(gyro, w_raw, d1, d2)
+        acc = 0.0 if first else (w_raw - m[3 + j]) / dt
+        wdot_f[j], mem[12 + 2 * j], mem[13 + 2 * j] = _lpf2(dterm, acc, e1, e2)
+        mem[3 + j] = w_raw
+    div = int(k[_K_DIV])
+    if tick % div == 0:
+        a, r = _K_ATT_P, _K_RATE_LIM
+        w_sp = _rate_setpoint_f(
+            (x[0], x[1], x[2], x[3]), (q_sp[0], q_sp[1], q_sp[2], q_sp[3]), (k[a], k[a + 1], k[a + 2]),
+            k[_K_YAW_W], (k[r], k[r + 1], k[r + 2]),
+        )  # fmt: skip
+    else:
+        w_sp = (w_sp_held[0], w_sp_held[1], w_sp_held[2])
+    c = np.zeros(6)
+    for j in range(3):
+        out[_O_RATE + j] = w_sp[j]
+        tau, mem[j] = _rate_axis(
+            w_f[j], wdot_f[j], w_sp[j], m[j], m[18 + j] > 0.5, m[21 + j] > 0.5, k[_K_P + j], k[_K_I + j],
+            k[_K_D + j], k[_K_FF + j], k[_K_INT_LIM + j], k[_K_IERR], dt,
+        )  # fmt: skip
+        out[_O_TAU + j] = tau
+    if not math.isfinite(t_sp):
+        t_sp = k[_K_TIDLE]
+    # PX4's control setpoint, FRD: body torques (x, −y, −z), thrust along −z as a fraction of full thrust
+    c[0], c[1], c[2] = out[_O_TAU], -out[_O_TAU + 1], -out[_O_TAU + 2]
+    c[5] = -max(t_sp, 0.0) / k[_K_TMAX]
+    act, _ = allocate_arrays(mix, c, lo, hi, int(k[_K_AIRMODE]))
+    # the allocator status (ControlAllocator::publish_control_allocator_status), read by the next tick
+    un = np.empty(3)
+    for j in range(3):
+        acc = 0.0
+        for i in range(act.shape[0]):
+            acc += B[j, i] * act[i]
+        un[j] = c[j] - acc * scale[j]
+    achieved = un[0] * un[0] + un[1] * un[1] + un[2] * un[2] < 1e-6
+    # back to FLU: the y and z axes flip sign, and with them the direction of saturation
+    for j in range(3):
+        v = un[j] if j == 0 else -un[j]
+        mem[18 + j] = 1.0 if not achieved and v > _FLT_EPSILON else 0.0
+        mem[21 + j] = 1.0 if not achieved and v < -_FLT_EPSILON else 0.0
+    out[_O_SAT] = 0.0 if achieved else 1.0
+    fac = k[_K_THR_FAC]
+    if fac > 0.0:  # FunctionMotors::updateValues, on floats (thrust_curve_inverse)
+        b = 1.0 - fac
+        t1, t2 = b / (2.0 * fac), b * b / (4.0 * fac * fac)
+        for i in range(4):
+            out[_O_CMD + i] = -t1 + math.sqrt(t2 + act[i] / fac) if act[i] > 0.0 else 0.0
+    else:
+        out[_O_CMD : _O_CMD + 4] = act
+    mem[_TICK] = float((tick + 1) % div)
+    mem[_INIT] = 1.0
+    return out
 
 
 class Px4AttitudeController(LeafSystem):
@@ -147,29 +260,30 @@ class Px4AttitudeController(LeafSystem):
         self.index = index
         self._dt = g.rate_period
         self._div = int(round(g.attitude_period / g.rate_period))
-        # parameters as Python floats: the update is scalar code (3-vectors cost more in numpy calls than in math)
-        self._P_att = yaw_compensated_gains(g.attitude_p, g.yaw_weight)
-        self._yaw_w = float(g.yaw_weight)
-        self._rate_lim = as_floats(g.rate_limit)
-        self._kp, self._ki, self._kd, self._kff = (as_floats(v) for v in (g.rate_p, g.rate_i, g.rate_d, g.rate_ff))
-        self._int_lim = as_floats(g.integrator_limit)
         self._tmax = float(sub.thrust_max)
         self._tidle = float(sub.thrust_min)
-        self._gyro = butterworth2(1.0 / self._dt, g.gyro_cutoff_hz)
-        self._dterm = butterworth2(1.0 / self._dt, g.dterm_cutoff_hz)
-        self._i_err_scale = 1.0 / math.radians(400.0)  # PX4's I-term attenuation for large errors
-        self._axes = tuple(zip(self._kp, self._ki, self._kd, self._kff, self._int_lim, strict=True))
         m = sub.motors
-        self._mix = m.mix.tolist()
-        self._B = m.B.tolist()
+        # the rate tick's parameters (px4_rate_tick): PX4's gains, filters, limits and motor model as one vector
+        k = np.zeros(_K_SIZE)
+        k[_K_DT], k[_K_DIV], k[_K_YAW_W] = self._dt, self._div, float(g.yaw_weight)
+        k[_K_TMAX], k[_K_TIDLE], k[_K_THR_FAC], k[_K_AIRMODE] = self._tmax, self._tidle, float(g.thr_mdl_fac), g.airmode
+        k[_K_IERR] = 1.0 / math.radians(400.0)  # PX4's I-term attenuation for large errors
+        k[_K_ATT_P : _K_ATT_P + 3] = yaw_compensated_gains(g.attitude_p, g.yaw_weight)
+        for at, v in ((_K_RATE_LIM, g.rate_limit), (_K_P, g.rate_p), (_K_I, g.rate_i), (_K_D, g.rate_d),
+                      (_K_FF, g.rate_ff), (_K_INT_LIM, g.integrator_limit)):  # fmt: skip
+            k[at : at + 3] = as_floats(v)
+        k[_K_GYRO : _K_GYRO + 5] = butterworth2(1.0 / self._dt, g.gyro_cutoff_hz)
+        k[_K_DTERM : _K_DTERM + 5] = butterworth2(1.0 / self._dt, g.dterm_cutoff_hz)
+        self._params = k
+        self._mix = np.ascontiguousarray(m.mix, dtype=float)
+        self._B = np.ascontiguousarray(m.B, dtype=float)
         # PX4's control_allocation_scale: the allocated control is (B · a) ∘ scale (getAllocatedControl)
-        self._scale = allocation_scale(m.B)[0:3].tolist()
-        self._lo = [m.lower] * 4
-        self._hi = [1.0] * 4
-        self._airmode = g.airmode
-        self._thr_fac = float(g.thr_mdl_fac)
+        self._scale = np.ascontiguousarray(allocation_scale(m.B)[0:3])
+        self._lo = np.full(4, m.lower)
+        self._hi = np.ones(4)
+        self._no_setpoint = np.full(4, math.nan)  # the attitude setpoint passed on ticks that do not read it
         t0 = self._tidle if initial_thrust is None else float(initial_thrust)
-        x0 = float(thrust_curve_inverse(min(max(t0 / self._tmax, m.lower), 1.0), self._thr_fac))
+        x0 = float(thrust_curve_inverse(min(max(t0 / self._tmax, m.lower), 1.0), float(g.thr_mdl_fac)))
         self._cmd = self.DeclareDiscreteState(BasicVector(np.full(4, x0)))
         self._rate_sp = self.DeclareDiscreteState(3)
         self._tau_sp = self.DeclareDiscreteState(3)
@@ -179,78 +293,26 @@ class Px4AttitudeController(LeafSystem):
         self._t_sp_port = self.DeclareVectorInputPort("thrust_setpoint", 1)
         self._state_port = self.DeclareVectorInputPort("sub_state", SUB_STATE_SIZE)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        # load (or compile) the kernel now, at build time, with the argument types of _update (get_value: read only)
+        px4_rate_tick(readonly(np.zeros(_MEMORY_SIZE)), np.array([1.0, 0, 0, 0, 0, 0, 0]), np.array([1.0, 0, 0, 0]), t0,
+                      readonly(np.zeros(3)), self._params, self._mix, self._B, self._scale, self._lo, self._hi)  # fmt: skip
         self.DeclareStateOutputPort("motor_command", self._cmd)
         self.DeclareStateOutputPort("rate_setpoint", self._rate_sp)
         self.DeclareStateOutputPort("torque_setpoint", self._tau_sp)
         self.DeclareStateOutputPort("allocation_saturated", self._sat)
 
-    def _axis(self, w, wdot, w_sp, i_prev, sat_pos, sat_neg, kp, ki, kd, kff, lim):
-        """One body axis of the rate law: (normalised torque, new integral)."""
-        e = w_sp - w
-        u = kp * e + i_prev - kd * wdot + kff * w_sp
-        # RateControl::updateIntegral: no growth into the allocation's saturation, attenuated, clamped
-        e_i = min(e, 0.0) if sat_pos else e
-        e_i = max(e_i, 0.0) if sat_neg else e_i
-        f = 1.0 - (e_i * self._i_err_scale) ** 2
-        i = i_prev + (f if f > 0.0 else 0.0) * ki * e_i * self._dt
-        return u, (lim if i > lim else -lim if i < -lim else i)
-
     def _update(self, context, discrete_state):
-        m = context.get_discrete_state(self._mem).get_value().tolist()
-        x = self._state_port.Eval(context).tolist()
-        w_raw = x[4:7]
-        tick = int(m[_TICK])
-        first = m[_INIT] == 0.0
-        # gyro and D-term filters (PX4 resets them to the first sample: rate as measured, derivative 0)
-        w_f, wdot_f, gyro_d, dterm_d = [0.0] * 3, [0.0] * 3, [0.0] * 6, [0.0] * 6
-        gs = sum(self._gyro[0:3])
-        for k in range(3):
-            if first:
-                d1 = d2 = w_raw[k] / gs
-                e1 = e2 = 0.0
-            else:
-                d1, d2 = m[6 + 2 * k], m[7 + 2 * k]
-                e1, e2 = m[12 + 2 * k], m[13 + 2 * k]
-            w_f[k], gyro_d[2 * k], gyro_d[2 * k + 1] = _lpf2(self._gyro, w_raw[k], d1, d2)
-            acc = 0.0 if first else (w_raw[k] - m[3 + k]) / self._dt
-            wdot_f[k], dterm_d[2 * k], dterm_d[2 * k + 1] = _lpf2(self._dterm, acc, e1, e2)
-        if tick % self._div == 0:
-            w_sp = _rate_setpoint_f(
-                x[0:4], self._q_sp_port.Eval(context).tolist(), self._P_att, self._yaw_w, self._rate_lim
-            )
-            discrete_state.set_value(self._rate_sp, np.array(w_sp))
-        else:
-            w_sp = context.get_discrete_state(self._rate_sp).get_value().tolist()
-        tau, integ = [0.0] * 3, [0.0] * 3
-        for k in range(3):
-            tau[k], integ[k] = self._axis(
-                w_f[k], wdot_f[k], w_sp[k], m[k], m[18 + k] > 0.5, m[21 + k] > 0.5, *self._axes[k]
-            )
-        t_sp = float(self._t_sp_port.Eval(context)[0])
-        if not math.isfinite(t_sp):
-            t_sp = self._tidle
-        # PX4's control setpoint, FRD: body torques (x, −y, −z), thrust along −z as a fraction of full thrust
-        c = [tau[0], -tau[1], -tau[2], 0.0, 0.0, -max(t_sp, 0.0) / self._tmax]
-        act, _ = allocate(self._mix, c, self._lo, self._hi, self._airmode)
-        # the allocator status (ControlAllocator::publish_control_allocator_status), read by the next tick
-        un = [c[j] - sum(b * a for b, a in zip(self._B[j], act, strict=True)) * self._scale[j] for j in range(3)]
-        achieved = un[0] * un[0] + un[1] * un[1] + un[2] * un[2] < 1e-6
-        # back to FLU: the y and z axes flip sign, and with them the direction of saturation
-        un_flu = (un[0], -un[1], -un[2])
-        sat_pos = [0.0 if achieved else float(v > _FLT_EPSILON) for v in un_flu]
-        sat_neg = [0.0 if achieved else float(v < -_FLT_EPSILON) for v in un_flu]
-        fac = self._thr_fac
-        if fac > 0.0:  # FunctionMotors::updateValues, on floats (thrust_curve_inverse)
-            b = 1.0 - fac
-            t1, t2 = b / (2.0 * fac), b * b / (4.0 * fac * fac)
-            cmd = [-t1 + math.sqrt(t2 + a / fac) if a > 0.0 else 0.0 for a in act]
-        else:
-            cmd = act
+        m = context.get_discrete_state(self._mem).get_value()
+        x = self._state_port.Eval(context)
+        # the attitude loop's ticks read the attitude setpoint; the others hold the rate setpoint
+        q_sp = self._q_sp_port.Eval(context) if int(m[_TICK]) % self._div == 0 else self._no_setpoint
+        out = px4_rate_tick(
+            m, x, q_sp, float(self._t_sp_port.Eval(context)[0]), context.get_discrete_state(self._rate_sp).get_value(),
+            self._params, self._mix, self._B, self._scale, self._lo, self._hi,
+        )  # fmt: skip
         # (DiscreteValues.set_value with an ndarray: the cheapest write from Python, about 1 µs)
-        discrete_state.set_value(self._cmd, np.array(cmd))
-        discrete_state.set_value(self._tau_sp, np.array(tau))
-        discrete_state.set_value(self._sat, np.array([0.0 if achieved else 1.0]))
-        discrete_state.set_value(
-            self._mem,
-            np.array([*integ, *w_raw, *gyro_d, *dterm_d, *sat_pos, *sat_neg, float((tick + 1) % self._div), 1.0]),
-        )
+        discrete_state.set_value(self._cmd, out[_O_CMD:_O_RATE])
+        discrete_state.set_value(self._rate_sp, out[_O_RATE:_O_TAU])
+        discrete_state.set_value(self._tau_sp, out[_O_TAU:_O_SAT])
+        discrete_state.set_value(self._sat, out[_O_SAT:_O_MEM])
+        discrete_state.set_value(self._mem, out[_O_MEM:])
