@@ -23,6 +23,7 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 from pydrake.systems.framework import Context, EventStatus
 
 from ava_drake.errors import AvaInputError, SimulationDiverged
+from ava_drake.jit import kernel
 from ava_drake.metrics import summarize_run
 from ava_drake.params import Assembly
 from ava_drake.scenarios import Scenario
@@ -97,6 +98,38 @@ AIRBORNE_CLEARANCE = 0.02  # m: with ground contact the AVA is airborne once its
 # of a few mm while the controller takes the weight off the gear, or bouncing on it, is not a flight)
 
 
+_OK, _NONFINITE_PAYLOAD, _POSITION, _ANGULAR_RATE, _NONFINITE_SUB, _SUB_RATE = range(6)
+
+
+@kernel
+def envelope_check(
+    x: np.ndarray, p_d: np.ndarray, subs: np.ndarray, max_pos: float, max_w: float, max_sub: float
+) -> tuple[int, int, float]:
+    """The envelope at one step, compiled: (code, sub-aircraft index, value) for ``payload_state`` x (13), the
+    reference (its first 3 entries, p_d in m) and ``sub_states`` (7n, or empty), in the order the monitor
+    reports: a non-finite payload state, |e_p| > max_pos (m), |w_0| > max_w (rad/s), then per sub-aircraft a
+    non-finite state or |w_i| > max_sub (rad/s). ``_OK`` (0) when none."""
+    for j in range(x.shape[0]):
+        if not math.isfinite(x[j]):
+            return _NONFINITE_PAYLOAD, -1, math.nan
+    e = math.sqrt((x[0] - p_d[0]) ** 2 + (x[1] - p_d[1]) ** 2 + (x[2] - p_d[2]) ** 2)
+    if e > max_pos:
+        return _POSITION, -1, e
+    w = math.sqrt(x[10] ** 2 + x[11] ** 2 + x[12] ** 2)
+    if w > max_w:
+        return _ANGULAR_RATE, -1, w
+    n = subs.shape[0] // 7
+    for i in range(n):
+        for j in range(7 * i, 7 * i + 7):
+            if not math.isfinite(subs[j]):
+                return _NONFINITE_SUB, i, math.nan
+    for i in range(n):
+        ws = math.sqrt(subs[7 * i + 4] ** 2 + subs[7 * i + 5] ** 2 + subs[7 * i + 6] ** 2)
+        if ws > max_sub:
+            return _SUB_RATE, i, ws
+    return _OK, -1, 0.0
+
+
 class _Monitor:
     """Checks the envelope at every simulator step; stops the run with a reason.
 
@@ -127,6 +160,9 @@ class _Monitor:
         reference = getattr(ava, "reference", None)
         self._ref_port = reference.GetOutputPort("reference") if reference is not None else None
         self._root = None
+        self._no_subs = np.zeros(0)
+        self._limits = (float(self.max_pos), float(self.max_w), float(self.max_sub))  # m, rad/s, rad/s
+        envelope_check(np.zeros(13), np.zeros(19), np.zeros(7), 1.0, 1.0, 1.0)  # load the kernel now
         self.status = ExitStatus.COMPLETE
         self.message = ""
 
@@ -176,9 +212,17 @@ class _Monitor:
             return EventStatus.Succeeded()
         if root is not self._root:
             self._bind(root)
-        x = self._payload_ctx.get_continuous_state_vector().CopyToVector().tolist()
-        if not all(map(math.isfinite, x)):
+        xa = self._payload_ctx.get_continuous_state_vector().CopyToVector()
+        if self._ref_port is not None:
+            p_d = self._ref_port.Eval(self._ref_ctx)
+        else:
+            p_d = self.traj.position(root.get_time())
+        subs = self._subs_port.Eval(self._payload_ctx) if self._subs_port is not None else self._no_subs
+        # one compiled pass over the payload and every sub-aircraft (envelope_check); the floor in Python first
+        code, index, value = envelope_check(xa, p_d, subs, self._limits[0], self._limits[1], self._limits[2])
+        if code == _NONFINITE_PAYLOAD:
             return self._stop(root, ExitStatus.NONFINITE_STATE, "payload state")
+        x = xa.tolist()
         if self.contact is not None:
             stop = self._ground(root, x)
             if stop is not None:
@@ -187,26 +231,18 @@ class _Monitor:
             v_z = x[9]
             status = ExitStatus.LANDED if -v_z <= self.max_landing else ExitStatus.CRASHED
             return self._stop(root, status, f"vertical speed {-v_z:.2f} m/s down, limit {self.max_landing:g} m/s")
-        if self._ref_port is not None:
-            p_d = self._ref_port.Eval(self._ref_ctx)[0:3].tolist()
-        else:
-            p_d = self.traj.position(root.get_time()).tolist()
-        e = math.sqrt((x[0] - p_d[0]) ** 2 + (x[1] - p_d[1]) ** 2 + (x[2] - p_d[2]) ** 2)
-        if e > self.max_pos:
-            return self._stop(root, ExitStatus.POSITION_RUNAWAY, f"|e_p| = {e:.2f} m > {self.max_pos:g} m")
-        w = math.sqrt(x[10] ** 2 + x[11] ** 2 + x[12] ** 2)
-        if w > self.max_w:
-            return self._stop(root, ExitStatus.ANGULAR_RATE_RUNAWAY, f"|w_0| = {w:.2f} rad/s > {self.max_w:g} rad/s")
-        if self._subs_port is not None:  # all sub-aircraft in one evaluation of the plant's own input
-            xs = self._subs_port.Eval(self._payload_ctx).reshape(-1, 7)
-            if not math.isfinite(float(xs.sum())):
-                i = int(np.flatnonzero(~np.isfinite(xs).all(axis=1))[0])
-                return self._stop(root, ExitStatus.NONFINITE_STATE, f"sub-aircraft {i + 1} state")
-            ws = np.sqrt((xs[:, 4:7] ** 2).sum(axis=1))
-            if float(ws.max()) > self.max_sub:
-                i = int(np.argmax(ws > self.max_sub))
-                detail = f"sub-aircraft {i + 1}: |w| = {ws[i]:.1f} rad/s > {self.max_sub:g}"
-                return self._stop(root, ExitStatus.SUB_RATE_RUNAWAY, detail)
+        if code == _POSITION:
+            return self._stop(root, ExitStatus.POSITION_RUNAWAY, f"|e_p| = {value:.2f} m > {self.max_pos:g} m")
+        if code == _ANGULAR_RATE:
+            return self._stop(
+                root, ExitStatus.ANGULAR_RATE_RUNAWAY, f"|w_0| = {value:.2f} rad/s > {self.max_w:g} rad/s"
+            )
+        if code == _NONFINITE_SUB:
+            return self._stop(root, ExitStatus.NONFINITE_STATE, f"sub-aircraft {index + 1} state")
+        if code == _SUB_RATE:
+            detail = f"sub-aircraft {index + 1}: |w| = {value:.1f} rad/s > {self.max_sub:g}"
+            return self._stop(root, ExitStatus.SUB_RATE_RUNAWAY, detail)
+        if self._subs_port is not None:
             return EventStatus.Succeeded()
         for i, ctx in enumerate(self._sub_ctxs):
             xs = ctx.get_continuous_state_vector().CopyToVector().tolist()

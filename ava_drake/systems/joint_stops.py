@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from ..jit import kernel
 from ..params import Assembly
 from ..rotations import quat_to_rotmat, quat_to_rotmat_batch, quat_z_axis_f
 from ..state import PAYLOAD_STATE_SIZE, SUB_STATE_SIZE
@@ -54,6 +55,18 @@ def stop_couples(
     return out
 
 
+@kernel
+def every_axis_inside(x: np.ndarray, subs: np.ndarray, cos_cone: np.ndarray) -> bool:
+    """Whether every quadrotor's thrust axis z_i is inside its cone about the platform normal n (z_i · n >=
+    cos cone_i), for ``payload_state`` x (13) and ``sub_states`` (7n): the stops' common case, compiled."""
+    n0, n1, n2 = quat_z_axis_f(x[3], x[4], x[5], x[6])
+    for i in range(cos_cone.shape[0]):
+        z0, z1, z2 = quat_z_axis_f(subs[7 * i], subs[7 * i + 1], subs[7 * i + 2], subs[7 * i + 3])
+        if z0 * n0 + z1 * n1 + z2 * n2 < cos_cone[i]:
+            return False
+    return True
+
+
 class JointStops(LeafSystem):
     """The cone of each ball joint as a hard stop: a one-sided spring-damper couple (DESIGN.md §8).
 
@@ -88,7 +101,9 @@ class JointStops(LeafSystem):
         self._cone = np.array([s.cone_half_angle for s in assembly.subs])
         self._k = np.array([s.stop_stiffness for s in assembly.subs])
         self._c = np.array([s.stop_damping for s in assembly.subs])
-        self._cos_cone_f = tuple(np.cos(self._cone).tolist())
+        self._cos_cone = np.cos(self._cone)
+        every_axis_inside(np.array([0.0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0]), np.tile([1.0, 0, 0, 0, 0, 0, 0], n),
+                          self._cos_cone)  # load the kernel at build time  # fmt: skip
         self._zeros = np.zeros((n, 3))
         self._zeros.flags.writeable = False
         self._x_port = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
@@ -113,14 +128,8 @@ class JointStops(LeafSystem):
         return out
 
     def _inside(self, x: np.ndarray, subs: np.ndarray) -> bool:
-        """Whether z_i · n >= cos(cone_i) for every quadrotor (scalar code, the hot path)."""
-        n0, n1, n2 = quat_z_axis_f(*x[3:7].tolist())
-        q = subs.tolist()
-        for i, cos_cone in enumerate(self._cos_cone_f):
-            z0, z1, z2 = quat_z_axis_f(*q[7 * i : 7 * i + 4])
-            if z0 * n0 + z1 * n1 + z2 * n2 < cos_cone:
-                return False
-        return True
+        """Whether z_i · n >= cos(cone_i) for every quadrotor (:func:`every_axis_inside`, compiled)."""
+        return every_axis_inside(x, subs, self._cos_cone)
 
     def _calc_subs(self, context, output):
         x = self._x_port.Eval(context)

@@ -19,8 +19,16 @@ from ..state import PAYLOAD_STATE_SIZE, SUB_STATE_SIZE, Q
 
 @kernel
 def payload_derivatives(
-    x: np.ndarray, subs: np.ndarray, thrust: np.ndarray, d: np.ndarray, ts: np.ndarray, m_t: float,
-    M_t: np.ndarray, M_t_inv: np.ndarray, g: float, l_P: np.ndarray,
+    x: np.ndarray,
+    subs: np.ndarray,
+    thrust: np.ndarray,
+    d: np.ndarray,
+    ts: np.ndarray,
+    m_t: float,
+    M_t: np.ndarray,
+    M_t_inv: np.ndarray,
+    g: float,
+    l_P: np.ndarray,
 ) -> np.ndarray:
     """ẋ (13) of :class:`PayloadDynamics` (compiled): eqs. (4)-(5) from the sub-aircraft states (7n) and thrusts
     (n, N), the disturbance d_0 (6) and the stops' couple on the platform (3, F1) added to τ_0, then eq. (1).
@@ -32,9 +40,7 @@ def payload_derivatives(
     tau0 = (tau0[0] + ts[0], tau0[1] + ts[1], tau0[2] + ts[2])
     Mt = (M_t[0], M_t[1], M_t[2], M_t[3], M_t[4], M_t[5], M_t[6], M_t[7], M_t[8])
     Mi = (M_t_inv[0], M_t_inv[1], M_t_inv[2], M_t_inv[3], M_t_inv[4], M_t_inv[5], M_t_inv[6], M_t_inv[7], M_t_inv[8])
-    a_W, alpha_P = eom.payload_accelerations_f(
-        m_t, Mt, Mi, g, R9, w, F0, tau0, (d[0], d[1], d[2]), (d[3], d[4], d[5])
-    )
+    a_W, alpha_P = eom.payload_accelerations_f(m_t, Mt, Mi, g, R9, w, F0, tau0, (d[0], d[1], d[2]), (d[3], d[4], d[5]))
     qd = quat_derivative_f(q, w)
     out = np.empty(13)
     out[0], out[1], out[2] = x[7], x[8], x[9]
@@ -222,7 +228,11 @@ class SubAircraftAttitudeDynamics(LeafSystem):
         d = self._dist_port.Eval(context) if self._dist_port.HasValue(context) else self._zeros3
         derivatives.SetFromVector(
             sub_attitude_derivatives(
-                context.get_continuous_state_vector().CopyToVector(), self._torque_port.Eval(context), ts, d,
-                self._J_rows, self._J_inv_rows,
+                context.get_continuous_state_vector().CopyToVector(),
+                self._torque_port.Eval(context),
+                ts,
+                d,
+                self._J_rows,
+                self._J_inv_rows,
             )
         )

@@ -126,8 +126,17 @@ def _rate_axis(w, wdot, w_sp, i_prev, sat_pos, sat_neg, kp, ki, kd, kff, lim, i_
 
 @kernel
 def px4_rate_tick(
-    m: np.ndarray, x: np.ndarray, q_sp: np.ndarray, t_sp: float, w_sp_held: np.ndarray, k: np.ndarray,
-    mix: np.ndarray, B: np.ndarray, scale: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+    m: np.ndarray,
+    x: np.ndarray,
+    q_sp: np.ndarray,
+    t_sp: float,
+    w_sp_held: np.ndarray,
+    k: np.ndarray,
+    mix: np.ndarray,
+    B: np.ndarray,
+    scale: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
 ) -> np.ndarray:
     """One rate-loop tick of :class:`Px4AttitudeController` (compiled): the loop's memory ``m`` (26), the measured
     ``sub_state`` x (7), the attitude setpoint (4, read on attitude ticks only), the thrust setpoint (N), the held
@@ -294,8 +303,9 @@ class Px4AttitudeController(LeafSystem):
         self._state_port = self.DeclareVectorInputPort("sub_state", SUB_STATE_SIZE)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         # load (or compile) the kernel now, at build time, with the argument types of _update (get_value: read only)
-        px4_rate_tick(readonly(np.zeros(_MEMORY_SIZE)), np.array([1.0, 0, 0, 0, 0, 0, 0]), np.array([1.0, 0, 0, 0]), t0,
-                      readonly(np.zeros(3)), self._params, self._mix, self._B, self._scale, self._lo, self._hi)  # fmt: skip
+        x_level, q_level = np.array([1.0, 0, 0, 0, 0, 0, 0]), np.array([1.0, 0, 0, 0])
+        px4_rate_tick(readonly(np.zeros(_MEMORY_SIZE)), x_level, q_level, t0, readonly(np.zeros(3)), self._params,
+                      self._mix, self._B, self._scale, self._lo, self._hi)  # fmt: skip
         self.DeclareStateOutputPort("motor_command", self._cmd)
         self.DeclareStateOutputPort("rate_setpoint", self._rate_sp)
         self.DeclareStateOutputPort("torque_setpoint", self._tau_sp)
