@@ -7,13 +7,105 @@ import time
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from ..jit import jitable, kernel, readonly
 from ..params import Assembly
-from ..rotations import cross3, quat_to_rotmat, vee
-from ..state import PAYLOAD_STATE_SIZE, REF_A, REF_ALPHA, REF_P, REF_Q, REF_V, REF_W, REFERENCE_SIZE, P, Q, V, W
+from ..rotations import quat_to_rotmat_f
+from ..state import PAYLOAD_STATE_SIZE, REF_A, REF_ALPHA, REF_P, REF_Q, REF_V, REF_W, REFERENCE_SIZE
 from .statistics import declare_statistics, next_statistics
 
 _WRENCH, _INT_R, _INT_P = slice(0, 6), slice(6, 9), slice(9, 12)
 _STATE_SIZE = 12
+
+
+# the reference's layout as integers for the kernel (ava_drake.state's slices start there)
+_REF_P, _REF_V, _REF_A, _REF_Q, _REF_W, _REF_ALPHA = (s.start for s in (REF_P, REF_V, REF_A, REF_Q, REF_W, REF_ALPHA))
+# the kernel's parameters (TlcController._k): m_t (kg), g (m/s²), K_P1, K_I1, K_3, K_4, K_i, the limits of ∫e_R
+# (rad·s), ∫e_p (m·s) and w_0d (rad/s), then M_t and K_2 row-major (9 each)
+_K_MT, _K_K2, _K_SIZE = 10, 19, 28
+
+
+@jitable
+def _mv(M: np.ndarray, at: int, v0: float, v1: float, v2: float) -> tuple[float, float, float]:
+    """M v for the row-major 3x3 M[at:at + 9]."""
+    return (
+        M[at] * v0 + M[at + 1] * v1 + M[at + 2] * v2,
+        M[at + 3] * v0 + M[at + 4] * v1 + M[at + 5] * v2,
+        M[at + 6] * v0 + M[at + 7] * v1 + M[at + 8] * v2,
+    )
+
+
+@kernel
+def tlc_step(
+    x: np.ndarray, ref: np.ndarray, int_R: np.ndarray, int_p: np.ndarray, dt: float, saturated: bool, k: np.ndarray
+) -> np.ndarray:
+    """One TLC step (compiled): (u_0d (6: F_0d N, τ_0d N·m, F1), w_0d (3, rad/s), new ∫e_R (3), new ∫e_p (3)).
+
+    Names (``docs/glossary.md``): ``R_WP`` = R_0, ``w_WP_P`` = w_0 (rad/s, F1), ``R_WD`` = R_d,
+    ``w_WD_D`` = w_d and ``alpha_WD_D`` = α_d (desired frame D), ``R_PD`` = R_0ᵀR_d,
+    ``w_WD_P`` = w̄_0 (eq. 17), ``w_tilde`` = w̃_0 (eq. 19), ``w_WP_P_cmd`` = w_0d (eq. 20),
+    ``alpha_WP_P_cmd`` = ẇ_0d, ``f_C_P`` = F_0d (N) and ``tau_C_P`` = τ_0d (N·m) on the AVA at
+    its COM C, in F1; ``e_p``, ``e_v`` (world, m and m/s) and ``e_R`` as in the paper.
+    """
+    m_t, grav, kP1, kI1, k3, k4, ki = k[0], k[1], k[2], k[3], k[4], k[5], k[6]
+    int_R_lim, int_p_lim, w_lim = k[7], k[8], k[9]
+    out = np.empty(15)
+    R = quat_to_rotmat_f((x[3], x[4], x[5], x[6]))  # R_WP, row-major
+    D = quat_to_rotmat_f((ref[_REF_Q], ref[_REF_Q + 1], ref[_REF_Q + 2], ref[_REF_Q + 3]))
+    w = (x[10], x[11], x[12])
+    # --- position, eq. (25) in z-up
+    a = np.empty(3)
+    for j in range(3):
+        e_p = x[j] - ref[_REF_P + j]  # p_WC_W − p_d
+        e_v = x[7 + j] - ref[_REF_V + j]  # v_WC_W − v_d
+        ip = int_p[j]
+        if not saturated:
+            ip = min(max(ip + e_p * dt, -int_p_lim), int_p_lim)
+        out[12 + j] = ip
+        a[j] = ref[_REF_A + j] - k3 * e_v - k4 * e_p - ki * ip
+    a[2] += grav
+    for j in range(3):  # F_0d = m_t R_WPᵀ a
+        out[j] = m_t * (R[j] * a[0] + R[3 + j] * a[1] + R[6 + j] * a[2])
+    # --- attitude outer loop, eqs. (17)-(20): R_PD = R_WPᵀ R_WD
+    P = np.empty(9)
+    for r in range(3):
+        for c in range(3):
+            P[3 * r + c] = R[r] * D[c] + R[3 + r] * D[3 + c] + R[6 + r] * D[6 + c]
+    e_R = (0.5 * (P[5] - P[7]), 0.5 * (P[6] - P[2]), 0.5 * (P[1] - P[3]))  # ½ (R_DP − R_DPᵀ)^∨, R_DP = R_PDᵀ
+    w_d = _mv(P, 0, ref[_REF_W], ref[_REF_W + 1], ref[_REF_W + 2])  # w̄_0
+    # conditional integration: an axis whose w_0d (with the integral so far) is clipped holds its integral
+    iR = np.empty(3)
+    grow_any = False
+    for j in range(3):
+        iR[j] = int_R[j]
+        grow_any = grow_any or abs(w_d[j] - kI1 * int_R[j] - kP1 * e_R[j]) < w_lim
+    if not saturated and grow_any:
+        for j in range(3):
+            if abs(w_d[j] - kI1 * int_R[j] - kP1 * e_R[j]) < w_lim:
+                iR[j] = min(max(int_R[j] + e_R[j] * dt, -int_R_lim), int_R_lim)
+    out[9], out[10], out[11] = iR[0], iR[1], iR[2]
+    # analytic derivative of w_0d (in F1)
+    Pa = _mv(P, 0, ref[_REF_ALPHA], ref[_REF_ALPHA + 1], ref[_REF_ALPHA + 2])
+    dw = (w[0] - w_d[0], w[1] - w_d[1], w[2] - w_d[2])
+    tr = P[0] + P[4] + P[8]
+    PE = _mv(P, 0, dw[0], dw[1], dw[2])
+    wc = np.empty(3)
+    ac = np.empty(3)
+    for j in range(3):
+        wt = -kI1 * iR[j] - kP1 * e_R[j]  # w̃_0
+        wc[j] = min(max(w_d[j] + wt, -w_lim), w_lim)  # w_0d
+        j1, j2 = (j + 1) % 3, (j + 2) % 3
+        w_dot = -(w[j1] * w_d[j2] - w[j2] * w_d[j1]) + Pa[j]
+        e_R_dot = 0.5 * (tr * dw[j] - PE[j])
+        ac[j] = w_dot + (-kI1 * e_R[j] - kP1 * e_R_dot) if abs(w_d[j] + wt) < w_lim else 0.0
+        out[6 + j] = wc[j]
+    # --- inner loop, eqs. (21)-(23)
+    Ma = _mv(k, _K_MT, ac[0], ac[1], ac[2])
+    Mw = _mv(k, _K_MT, wc[0], wc[1], wc[2])
+    Kd = _mv(k, _K_K2, w[0] - wc[0], w[1] - wc[1], w[2] - wc[2])
+    for j in range(3):
+        j1, j2 = (j + 1) % 3, (j + 2) % 3
+        out[3 + j] = Ma[j] + (wc[j1] * Mw[j2] - wc[j2] * Mw[j1]) - Kd[j]
+    return out
 
 
 class TlcController(LeafSystem):
@@ -81,7 +173,18 @@ class TlcController(LeafSystem):
         self._int_R_lim = g.attitude_integral_limit
         self._int_p_lim = g.position_integral_limit
         self._w_lim = g.angular_rate_limit
+        k = np.zeros(_K_SIZE)
+        k[0:10] = (self._m_t, self._grav, self._K_P1, self._K_I1, self._K3, self._K4, self._Ki, self._int_R_lim,
+                   self._int_p_lim, self._w_lim)  # fmt: skip
+        k[_K_MT : _K_MT + 9] = self._M_t.ravel()
+        k[_K_K2 : _K_K2 + 9] = np.asarray(self._K2, dtype=float).ravel()
+        self._k = k
         self._xd = self.DeclareDiscreteState(BasicVector(np.zeros(_STATE_SIZE)))
+        # load (or compile) the kernel now, at build time, with _step's argument types (get_value: read only)
+        held = readonly(np.zeros(_STATE_SIZE))
+        ref0 = np.zeros(REFERENCE_SIZE)
+        ref0[_REF_Q] = 1.0
+        tlc_step(np.array([0.0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0]), ref0, held[_INT_R], held[_INT_P], 0.0, False, k)
         self._stats = declare_statistics(self)  # steps and wall time per update, in the Context
         self._state_port = self.DeclareVectorInputPort("payload_state", PAYLOAD_STATE_SIZE)
         self._ref_port = self.DeclareVectorInputPort("reference", REFERENCE_SIZE)
@@ -98,49 +201,15 @@ class TlcController(LeafSystem):
     def compute(
         self, x: np.ndarray, ref: np.ndarray, int_R: np.ndarray, int_p: np.ndarray, dt: float, saturated: bool = False
     ):
-        """One control step; returns (wrench, w_0d, new ∫e_R, new ∫e_p). Pure function.
+        """One control step; returns (wrench, w_0d, new ∫e_R, new ∫e_p). Pure function (:func:`tlc_step`, compiled).
 
         ``saturated``: the allocator could not meet the last wrench within the limits; no integral grows.
-
-        Names (``docs/glossary.md``): ``R_WP`` = R_0, ``w_WP_P`` = w_0 (rad/s, F1), ``R_WD`` = R_d,
-        ``w_WD_D`` = w_d and ``alpha_WD_D`` = α_d (desired frame D), ``R_PD`` = R_0ᵀR_d,
-        ``w_WD_P`` = w̄_0 (eq. 17), ``w_tilde`` = w̃_0 (eq. 19), ``w_WP_P_cmd`` = w_0d (eq. 20),
-        ``alpha_WP_P_cmd`` = ẇ_0d, ``f_C_P`` = F_0d (N) and ``tau_C_P`` = τ_0d (N·m) on the AVA at
-        its COM C, in F1; ``e_p``, ``e_v`` (world, m and m/s) and ``e_R`` as in the paper.
         """
-        R_WP = quat_to_rotmat(x[Q])
-        w_WP_P = x[W]
-        R_WD = quat_to_rotmat(ref[REF_Q])
-        w_WD_D, alpha_WD_D = ref[REF_W], ref[REF_ALPHA]
-        # --- position, eq. (25) in z-up
-        e_p = x[P] - ref[REF_P]  # p_WC_W − p_d
-        e_v = x[V] - ref[REF_V]  # v_WC_W − v_d
-        if not saturated:
-            int_p = np.clip(int_p + e_p * dt, -self._int_p_lim, self._int_p_lim)
-        a_WC_W_cmd = ref[REF_A] - self._K3 * e_v - self._K4 * e_p - self._Ki * int_p
-        a_WC_W_cmd[2] += self._grav
-        f_C_P = self._m_t * (R_WP.T @ a_WC_W_cmd)
-        # --- attitude outer loop, eqs. (17)-(20)
-        R_PD = R_WP.T @ R_WD  # R_0ᵀ R_d
-        R_DP = R_PD.T
-        e_R = 0.5 * vee(R_DP - R_DP.T)
-        w_WD_P = R_PD @ w_WD_D  # w̄_0
-        # conditional integration: an axis whose w_0d (with the integral so far) is clipped holds its integral
-        grow = np.abs(w_WD_P - self._K_I1 * int_R - self._K_P1 * e_R) < self._w_lim
-        if not saturated and grow.any():
-            int_R = np.where(grow, np.clip(int_R + e_R * dt, -self._int_R_lim, self._int_R_lim), int_R)
-        w_tilde = -self._K_I1 * int_R - self._K_P1 * e_R
-        w_WP_P_cmd = np.clip(w_WD_P + w_tilde, -self._w_lim, self._w_lim)  # w_0d
-        # analytic derivative of w_0d (in F1)
-        w_WD_P_dot = -cross3(w_WP_P, w_WD_P) + R_PD @ alpha_WD_D
-        e_R_dot = 0.5 * (np.trace(R_PD) * np.eye(3) - R_PD) @ (w_WP_P - w_WD_P)
-        w_tilde_dot = -self._K_I1 * e_R - self._K_P1 * e_R_dot
-        alpha_WP_P_cmd = np.where(np.abs(w_WD_P + w_tilde) < self._w_lim, w_WD_P_dot + w_tilde_dot, 0.0)
-        # --- inner loop, eqs. (21)-(23)
-        tau_C_P = (
-            self._M_t @ alpha_WP_P_cmd + cross3(w_WP_P_cmd, self._M_t @ w_WP_P_cmd) - self._K2 @ (w_WP_P - w_WP_P_cmd)
-        )
-        return np.concatenate([f_C_P, tau_C_P]), w_WP_P_cmd, int_R, int_p
+        out = tlc_step(
+            np.asarray(x, dtype=float), np.asarray(ref, dtype=float), np.asarray(int_R, dtype=float),
+            np.asarray(int_p, dtype=float), float(dt), bool(saturated), self._k,
+        )  # fmt: skip
+        return out[0:6], out[6:9], out[9:12], out[12:15]
 
     def _initialize(self, context, discrete_state):
         self._step(context, discrete_state, 0.0)
@@ -154,15 +223,16 @@ class TlcController(LeafSystem):
         )
 
     def _step(self, context, discrete_state, dt: float):
-        s = context.get_discrete_state(self._xd).get_value().copy()
+        s = context.get_discrete_state(self._xd).get_value()
         sat = self._sat_port.HasValue(context) and self._sat_port.Eval(context)[0] > 0.5
-        wrench, _, int_R, int_p = self.compute(
-            self._state_port.Eval(context), self._ref_port.Eval(context), s[_INT_R], s[_INT_P], dt, sat
+        out = tlc_step(
+            self._state_port.Eval(context), self._ref_port.Eval(context), s[_INT_R], s[_INT_P], dt, sat, self._k
         )
-        s[_WRENCH] = wrench
-        s[_INT_R] = int_R
-        s[_INT_P] = int_p
-        discrete_state.get_mutable_vector(self._xd).SetFromVector(s)
+        new = np.empty(_STATE_SIZE)
+        new[_WRENCH] = out[0:6]
+        new[_INT_R] = out[9:12]
+        new[_INT_P] = out[12:15]
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(new)
 
     def _calc_wrench(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._xd).get_value()[_WRENCH])
