@@ -383,10 +383,12 @@ def _tick(ctl, ctx, w=None, q_sp=None, thrust=None) -> Tick:
 
 def _set_memory(ctx, integral=(0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0), sat_pos=(0, 0, 0), sat_neg=(0, 0, 0), tick=0):
     """The loop's memory after a long time at the measured rate w: the gyro filter settled at w (its Direct Form II
-    delays w / (1 + a1 + a2)), the D-term filter at 0, and the given integral and saturation flags."""
+    delays w / (1 + a1 + a2)), the D-term filter at 0, and the given integral and saturation flags; the held rate
+    setpoint stays the rate_setpoint group's."""
     gyro = np.repeat(np.asarray(w, dtype=float) / (1.0 + A_G[1] + A_G[2]), 2)
+    held_rate = ctx.get_discrete_state(1).get_value()
     ctx.get_mutable_discrete_state(4).SetFromVector(
-        np.r_[integral, w, gyro, np.zeros(6), sat_pos, sat_neg, float(tick), 1.0]
+        np.r_[integral, w, gyro, np.zeros(6), sat_pos, sat_neg, float(tick), 1.0, held_rate]
     )
 
 

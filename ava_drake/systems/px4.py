@@ -17,9 +17,10 @@ from ..state import SUB_STATE_SIZE
 #   motor command (4), rate setpoint (3, rad/s), torque setpoint (3, normalised, FLU), allocation saturated (1),
 #   and the loop's memory:
 #   integral [0:3], previous raw rate [3:6], gyro filter delays [6:12], D-term filter delays [12:18] (d1, d2 per
-#   axis), saturation flags positive [18:21] and negative [21:24], tick, and 1 after the first tick:
-_TICK, _INIT = 24, 25
-_MEMORY_SIZE = 26
+#   axis), saturation flags positive [18:21] and negative [21:24], tick, 1 after the first tick, and the rate
+#   setpoint held between attitude ticks [26:29] (a copy of the rate_setpoint group, read with the rest):
+_TICK, _INIT, _HELD_RATE = 24, 25, 26
+_MEMORY_SIZE = 29
 _FLT_EPSILON = float(np.finfo(np.float32).eps)  # PX4's saturation threshold on the unallocated torque
 
 
@@ -105,7 +106,10 @@ def _rate_setpoint_f(q, q_d, attitude_p, yaw_weight: float, rate_limit) -> tuple
 _K_DT, _K_DIV, _K_YAW_W, _K_TMAX, _K_TIDLE, _K_IERR, _K_THR_FAC, _K_AIRMODE = range(8)
 _K_ATT_P, _K_RATE_LIM, _K_P, _K_I, _K_D, _K_FF, _K_INT_LIM = (8 + 3 * j for j in range(7))
 _K_GYRO, _K_DTERM = 29, 34  # 5 coefficients each (butterworth2)
-_K_SIZE = 39
+# PX4's allocation: the normalised mix [4, 6] and the effectiveness [6, 4] row-major, the allocation scale (3), the
+# motor range's lower and upper ends (4 each)
+_K_MIX, _K_B, _K_SCALE, _K_LO, _K_HI = 39, 63, 87, 90, 94
+_K_SIZE = 98
 # the tick's output vector: motor command 4, rate setpoint 3, torque setpoint 3, saturated 1, memory
 _O_CMD, _O_RATE, _O_TAU, _O_SAT, _O_MEM = 0, 4, 7, 10, 11
 _O_SIZE = 11 + _MEMORY_SIZE
@@ -125,23 +129,13 @@ def _rate_axis(w, wdot, w_sp, i_prev, sat_pos, sat_neg, kp, ki, kd, kff, lim, i_
 
 
 @kernel
-def px4_rate_tick(
-    m: np.ndarray,
-    x: np.ndarray,
-    q_sp: np.ndarray,
-    t_sp: float,
-    w_sp_held: np.ndarray,
-    k: np.ndarray,
-    mix: np.ndarray,
-    B: np.ndarray,
-    scale: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
-) -> np.ndarray:
-    """One rate-loop tick of :class:`Px4AttitudeController` (compiled): the loop's memory ``m`` (26), the measured
-    ``sub_state`` x (7), the attitude setpoint (4, read on attitude ticks only), the thrust setpoint (N), the held
-    rate setpoint (3), the parameters ``k`` and the allocation's ``mix`` [4, 6], ``B`` [6, 4], ``scale`` (3) and
-    motor range ``lo``, ``hi`` (4); returns the ``_O_*`` vector: the new discrete state, every group."""
+def px4_rate_tick(m: np.ndarray, x: np.ndarray, q_sp: np.ndarray, t_sp: float, k: np.ndarray) -> np.ndarray:
+    """One rate-loop tick of :class:`Px4AttitudeController` (compiled): the loop's memory ``m`` (_MEMORY_SIZE),
+    the measured ``sub_state`` x (7), the attitude setpoint (4, read on attitude ticks only), the thrust setpoint (N)
+    and the parameters ``k`` (``_K_*``); returns the ``_O_*`` vector: the new discrete state, every group."""
+    mix = k[_K_MIX : _K_MIX + 24].reshape((4, 6))
+    B = k[_K_B : _K_B + 24].reshape((6, 4))
+    scale, lo, hi = k[_K_SCALE : _K_SCALE + 3], k[_K_LO : _K_LO + 4], k[_K_HI : _K_HI + 4]
     out = np.empty(_O_SIZE)
     dt = k[_K_DT]
     tick = int(m[_TICK])
@@ -173,10 +167,10 @@ def px4_rate_tick(
             k[_K_YAW_W], (k[r], k[r + 1], k[r + 2]),
         )  # fmt: skip
     else:
-        w_sp = (w_sp_held[0], w_sp_held[1], w_sp_held[2])
+        w_sp = (m[_HELD_RATE], m[_HELD_RATE + 1], m[_HELD_RATE + 2])
     c = np.zeros(6)
     for j in range(3):
-        out[_O_RATE + j] = w_sp[j]
+        out[_O_RATE + j] = mem[_HELD_RATE + j] = w_sp[j]
         tau, mem[j] = _rate_axis(
             w_f[j], wdot_f[j], w_sp[j], m[j], m[18 + j] > 0.5, m[21 + j] > 0.5, k[_K_P + j], k[_K_I + j],
             k[_K_D + j], k[_K_FF + j], k[_K_INT_LIM + j], k[_K_IERR], dt,
@@ -283,13 +277,13 @@ class Px4AttitudeController(LeafSystem):
             k[at : at + 3] = as_floats(v)
         k[_K_GYRO : _K_GYRO + 5] = butterworth2(1.0 / self._dt, g.gyro_cutoff_hz)
         k[_K_DTERM : _K_DTERM + 5] = butterworth2(1.0 / self._dt, g.dterm_cutoff_hz)
-        self._params = k
-        self._mix = np.ascontiguousarray(m.mix, dtype=float)
-        self._B = np.ascontiguousarray(m.B, dtype=float)
+        k[_K_MIX : _K_MIX + 24] = np.asarray(m.mix, dtype=float).ravel()
+        k[_K_B : _K_B + 24] = np.asarray(m.B, dtype=float).ravel()
         # PX4's control_allocation_scale: the allocated control is (B · a) ∘ scale (getAllocatedControl)
-        self._scale = np.ascontiguousarray(allocation_scale(m.B)[0:3])
-        self._lo = np.full(4, m.lower)
-        self._hi = np.ones(4)
+        k[_K_SCALE : _K_SCALE + 3] = allocation_scale(m.B)[0:3]
+        k[_K_LO : _K_LO + 4] = m.lower
+        k[_K_HI : _K_HI + 4] = 1.0
+        self._params = k
         self._no_setpoint = np.full(4, math.nan)  # the attitude setpoint passed on ticks that do not read it
         t0 = self._tidle if initial_thrust is None else float(initial_thrust)
         x0 = float(thrust_curve_inverse(min(max(t0 / self._tmax, m.lower), 1.0), float(g.thr_mdl_fac)))
@@ -304,8 +298,7 @@ class Px4AttitudeController(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         # load (or compile) the kernel now, at build time, with the argument types of _update (get_value: read only)
         x_level, q_level = np.array([1.0, 0, 0, 0, 0, 0, 0]), np.array([1.0, 0, 0, 0])
-        px4_rate_tick(readonly(np.zeros(_MEMORY_SIZE)), x_level, q_level, t0, readonly(np.zeros(3)), self._params,
-                      self._mix, self._B, self._scale, self._lo, self._hi)  # fmt: skip
+        px4_rate_tick(readonly(np.zeros(_MEMORY_SIZE)), x_level, q_level, t0, self._params)
         self.DeclareStateOutputPort("motor_command", self._cmd)
         self.DeclareStateOutputPort("rate_setpoint", self._rate_sp)
         self.DeclareStateOutputPort("torque_setpoint", self._tau_sp)
@@ -316,10 +309,7 @@ class Px4AttitudeController(LeafSystem):
         x = self._state_port.Eval(context)
         # the attitude loop's ticks read the attitude setpoint; the others hold the rate setpoint
         q_sp = self._q_sp_port.Eval(context) if int(m[_TICK]) % self._div == 0 else self._no_setpoint
-        out = px4_rate_tick(
-            m, x, q_sp, float(self._t_sp_port.Eval(context)[0]), context.get_discrete_state(self._rate_sp).get_value(),
-            self._params, self._mix, self._B, self._scale, self._lo, self._hi,
-        )  # fmt: skip
+        out = px4_rate_tick(m, x, q_sp, float(self._t_sp_port.Eval(context)[0]), self._params)
         # (DiscreteValues.set_value with an ndarray: the cheapest write from Python, about 1 µs)
         discrete_state.set_value(self._cmd, out[_O_CMD:_O_RATE])
         discrete_state.set_value(self._rate_sp, out[_O_RATE:_O_TAU])
