@@ -120,16 +120,17 @@ def run_bench(
         figures.append({"name": name, "label": label, "value": value, "unit": unit, "target": None, "ratio": None})
 
     if "loop" not in skip:
-        for n in ns:
+        out["floor"] = []
+        for n in ns:  # each floor right after its loop: the machine's speed drifts (by up to 2x here within minutes)
             say(f"closed loop, n = {n}, {duration:g} s of hover")
             out["closed_loop"].append(closed_loop(n, duration))
+            out["floor"].append(callback_floor(n))
         for c in out["closed_loop"]:
             n = c["n"]
             if f"rtf_n{n}" in TARGETS:
                 fig(f"rtf_n{n}", f"real-time factor, n = {n}", c["rtf"])
             else:
                 info(f"rtf_n{n}", f"real-time factor, n = {n}", c["rtf"], "sim s / wall s")
-        out["floor"] = [callback_floor(n) for n in ns]
         for f in out["floor"]:
             info(f"floor_rtf_n{f['n']}", f"RTF of the callbacks alone (no work in them), n = {f['n']}", f["rtf"],
                  "sim s / wall s")  # fmt: skip
