@@ -34,7 +34,7 @@ from ava_drake.reliability import tolerated_failures
 from ava_drake.scenarios import Scenario
 from ava_drake.state import PAYLOAD_STATE_SIZE
 from hardware_interface.bridge import ARMING_CODES, CanBridge
-from hardware_interface.bus import FaultSpec, FaultyBus, SimClock, open_bus
+from hardware_interface.bus import FaultSpec, FaultyBus, NodeBusHub, SimClock, open_bus
 from hardware_interface.codec import Codec
 from hardware_interface.fmu import FmuStateSource, open_fmu_pty_link
 from hardware_interface.node import NodeMode
@@ -196,13 +196,16 @@ def add_can_plant(
             link_health=bridge.GetOutputPort("link_health"),
         )
 
-    # ---- SIL plant side: the emulated vehicle, one bus handle per node on the same virtual channel
+    # ---- SIL plant side: the emulated vehicle on the same virtual channel
     fmu_link = open_fmu_pty_link() if fmu == "mavlink" else None  # the FMU's USB port, as a pty
     if fmu_link is not None:
         closers.append(fmu_link.close)
+    # one handle on the channel for all the nodes, each view passing what that node's CAN filter would
+    hub = NodeBusHub(
+        can.Bus(interface="virtual", channel=channel, receive_own_messages=False), [s.node_id for s in asm.subs]
+    )
     vehicle = add_emulated_vehicle(
-        builder, asm, scenario,
-        lambda _node_id: can.Bus(interface="virtual", channel=channel, receive_own_messages=False),
+        builder, asm, scenario, hub.view,
         period=period, restarts=restarts, fmu_link=fmu_link.fmu if fmu_link is not None else None,
         fmu_period=fmu_period, initial_mode=initial_mode,
     )  # fmt: skip

@@ -20,6 +20,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import threading
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +31,7 @@ import numpy as np
 
 from ava_drake.errors import AvaInputError
 
-from .ids import split_frame_id
+from .ids import MsgType, frame_id, split_frame_id
 
 DEFAULT_CHANNEL = "ava-swarmlink"
 
@@ -181,6 +182,93 @@ class FaultyBus(can.BusABC):
     def shutdown(self) -> None:
         super().shutdown()
         self._bus.shutdown()
+
+
+# --------------------------------------------------------------------------- several emulated nodes, one handle
+
+
+class NodeBusHub:
+    """One handle on a bus shared by the emulated nodes of one process (the CAN SIL), with a bus view per node.
+
+    On the aircraft each node's CAN controller passes only its own frames (``ids.node_rx_filters``: its
+    ATT_SETPOINT and ARM_MODE, the central's HEARTBEAT). python-can's ``virtual`` interface copies every frame to
+    every handle on the channel (``copy.deepcopy``, about a quarter of the SIL's time with a handle per node) and
+    filters only after; the hub holds one handle, drains it, and routes each frame to the view of the node whose
+    filter passes it, as the controllers would. A frame no node-specific filter claims (the central's HEARTBEAT,
+    anything unknown or malformed) goes to every view, so a node still counts and rejects what reaches it.
+    What the views send goes out on the one handle. The hub shuts its handle down when the last view is shut
+    (``shutdown`` is safe to call twice).
+    """
+
+    def __init__(self, bus: can.BusABC, node_ids: list[int] | tuple[int, ...]):
+        self.bus = bus
+        self._queues: dict[int, deque[can.Message]] = {int(n): deque() for n in node_ids}
+        self._route = {frame_id(t, int(n)): int(n) for n in node_ids for t in (MsgType.ATT_SETPOINT, MsgType.ARM_MODE)}
+        self._open = set(self._queues)
+        self._lock = threading.Lock()
+        self.routed = 0  # frames delivered to one view
+        self.broadcast = 0  # frames delivered to every view (the central's HEARTBEAT among them)
+
+    def view(self, node_id: int) -> NodeBusView:
+        """The bus of node ``node_id`` (one of the hub's)."""
+        if int(node_id) not in self._queues:
+            raise AvaInputError(f"NodeBusHub: node {node_id} is not one of {sorted(self._queues)}")
+        return NodeBusView(self, int(node_id))
+
+    def _deliver(self, msg: can.Message) -> None:
+        node = self._route.get(msg.arbitration_id) if msg.is_extended_id else None
+        if node is not None:
+            self._queues[node].append(msg)
+            self.routed += 1
+        else:
+            for q in self._queues.values():
+                q.append(msg)
+            self.broadcast += 1
+
+    def _pop(self, node_id: int, timeout: float | None) -> can.Message | None:
+        """The node's next frame: what is queued, else what waits on the handle (waiting up to ``timeout`` s for
+        one frame, as python-can's ``recv`` does, when ``timeout`` is not 0)."""
+        with self._lock:
+            q = self._queues[node_id]
+            if not q:
+                msg = self.bus.recv(timeout=0.0)
+                while msg is not None:
+                    self._deliver(msg)
+                    msg = self.bus.recv(timeout=0.0)
+            if not q and timeout != 0.0:
+                msg = self.bus.recv(timeout=timeout)
+                if msg is not None:
+                    self._deliver(msg)
+            return q.popleft() if q else None
+
+    def _close(self, node_id: int) -> None:
+        with self._lock:
+            self._open.discard(node_id)
+            last = not self._open
+        if last:
+            self.bus.shutdown()
+
+
+class NodeBusView(can.BusABC):
+    """One node's bus on a :class:`NodeBusHub`: receives what that node's filters pass, sends on the hub's handle."""
+
+    def __init__(self, hub: NodeBusHub, node_id: int):
+        self._hub = hub
+        self.node_id = node_id
+        super().__init__(channel=f"{getattr(hub.bus, 'channel_info', 'bus')}/node{node_id}")
+        self.channel_info = f"node {node_id} on {getattr(hub.bus, 'channel_info', 'bus')}"
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._hub.bus.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self._hub._pop(self.node_id, timeout), False  # (python-can applies this view's own filters, if any)
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        self._hub._close(self.node_id)
 
 
 # --------------------------------------------------------------------------- the traffic log

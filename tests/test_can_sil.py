@@ -20,7 +20,7 @@ from ava_drake.params import load_assembly
 from ava_drake.scenarios import load_scenario
 from diagrams import ExitStatus
 from hardware_interface.bridge import _PER_NODE, CanBridge, TelemetryStore
-from hardware_interface.bus import FaultSpec, FaultyBus, SimClock
+from hardware_interface.bus import FaultSpec, FaultyBus, NodeBusHub, SimClock
 from hardware_interface.codec import Codec
 from hardware_interface.ids import Health, Mode, MsgType, central_unique_id, frame_id
 from hardware_interface.messages import Heartbeat, Setpoint
@@ -669,3 +669,41 @@ def test_every_setpoint_cut_lands_the_assembly_at_the_land_speed():
     assert vz.min() > -1.0  # never faster than 1 m/s down (measured 0.688)
     assert abs(vz[t > 4.0].mean() + 0.7) < 0.1  # the land speed
     assert -1.0 <= vz[-1] < -0.5  # the touchdown speed the run reports
+
+
+def test_node_bus_hub_routes_each_frame_as_the_nodes_filters_would():
+    """The SIL's nodes share one virtual-bus handle (NodeBusHub): each view gets its own setpoints and ARM_MODEs,
+    every view gets what no node's filter claims (the central's HEARTBEAT, unknown or malformed frames), what a
+    view sends reaches the central once, and the hub's handle closes with its last view (twice is safe)."""
+    ch = "test-node-hub"
+    central = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    hub = NodeBusHub(can.Bus(interface="virtual", channel=ch, receive_own_messages=False), [1, 2, 3])
+    views = {n: hub.view(n) for n in (1, 2, 3)}
+    sent = [
+        can.Message(arbitration_id=frame_id(MsgType.ATT_SETPOINT, 2), is_extended_id=True, data=bytes(8)),
+        can.Message(arbitration_id=frame_id(MsgType.ARM_MODE, 3), is_extended_id=True, data=bytes(8)),
+        can.Message(arbitration_id=frame_id(MsgType.HEARTBEAT, 0), is_extended_id=True, data=bytes(8)),
+        can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes(3)),  # not ours: every node rejects it
+    ]
+    for m in sent:
+        central.send(m)
+    got = {n: [] for n in views}
+    for n, v in views.items():
+        while (m := v.recv(timeout=0.0)) is not None:
+            got[n].append(m.arbitration_id)
+    assert got[1] == [sent[2].arbitration_id, 0x123]
+    assert got[2] == [sent[0].arbitration_id, sent[2].arbitration_id, 0x123]
+    assert got[3] == [sent[1].arbitration_id, sent[2].arbitration_id, 0x123]
+    assert (hub.routed, hub.broadcast) == (2, 2)
+    telem = can.Message(arbitration_id=frame_id(MsgType.ATT_TELEM, 1), is_extended_id=True, data=bytes(8))
+    views[1].send(telem)
+    assert central.recv(timeout=0.5).arbitration_id == telem.arbitration_id
+    assert central.recv(timeout=0.0) is None  # once: one handle on the channel for the three nodes
+    assert views[2].recv(timeout=0.0) is None and views[3].recv(timeout=0.0) is None  # a node never hears a node
+    with pytest.raises(AvaInputError, match="node 4 is not one of"):
+        hub.view(4)
+    for v in views.values():
+        v.shutdown()
+        v.shutdown()
+    assert hub.bus._is_shutdown
+    central.shutdown()
