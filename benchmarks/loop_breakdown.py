@@ -19,7 +19,7 @@ import time
 from ava_drake.scenarios import load_scenario
 from ava_drake.systems import allocator, joint_stops, motors, plant, px4, reference, tlc
 from diagrams import run as run_module
-from diagrams.bench import ring_assembly
+from diagrams.bench import callback_floor, ring_assembly
 from diagrams.run import run_simulation
 
 CALLBACKS = [
@@ -105,6 +105,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"      {name:46s} {v * 1e3:8.1f} {v / wall:6.1%}")
     rest = wall - inside
     print(f"  {'Drake C++ and the wrappers (the rest)':50s} {rest * 1e3:8.1f} {rest / wall:6.1%}")
+    floor = callback_floor(args.n)  # measured right after, the machine's speed drifts
+    floor_s = floor["cost_ms_per_sim_s"] * 1e-3 * args.duration
+    print(f"the callback floor (diagrams.bench.callback_floor, measured next): RTF {floor['rtf']:.1f}, "
+          f"{floor_s * 1e3:.1f} ms for the same {args.duration:g} s; the rest is {rest / floor_s:.2f}x it, the whole loop "
+          f"{wall / floor_s:.2f}x")
     return 0
 
 
