@@ -107,9 +107,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  {'Drake C++ and the wrappers (the rest)':50s} {rest * 1e3:8.1f} {rest / wall:6.1%}")
     floor = callback_floor(args.n)  # measured right after, the machine's speed drifts
     floor_s = floor["cost_ms_per_sim_s"] * 1e-3 * args.duration
-    print(f"the callback floor (diagrams.bench.callback_floor, measured next): RTF {floor['rtf']:.1f}, "
-          f"{floor_s * 1e3:.1f} ms for the same {args.duration:g} s; the rest is {rest / floor_s:.2f}x it, the whole loop "
-          f"{wall / floor_s:.2f}x")
+    print(
+        f"the callback floor (diagrams.bench.callback_floor, measured next): RTF {floor['rtf']:.1f}, "
+        f"{floor_s * 1e3:.1f} ms for the same {args.duration:g} s; the rest is {rest / floor_s:.2f}x it, "
+        f"the whole loop {wall / floor_s:.2f}x"
+    )
     return 0
 
 
