@@ -1,11 +1,11 @@
 """Two processes, as on the aircraft: ``ava can vehicle`` (the emulated PX4 nodes, the simulated assembly and the FMU
 writing MAVLink into a pty) in one, ``ava fly`` (the central stack) in the other, joined only by a cross-process CAN
-bus (``unixdgram``) and the pty. Both run on absolute deadlines at one real-time rate, RATE = 1/4: on this 2-core
-machine the emulated vehicle alone (the simulated assembly with its motors and 512 Hz PX4 loops, three Python nodes,
-the FMU's MAVLink) needs about 1.25 s of CPU per simulated second (1.4-1.7 s with the central beside it), so it
-cannot keep real time. At 1/3 the whole flight passed twice and once lost its FMU estimate at 14 s (the central's
-work p99 18 ms > its 11.7 ms period); hence 1/4. The tests run alone (marker ``realtime``, after the rest). Every
-time below is simulated (diagram) time; each test takes four times its flight's length in wall time.
+bus (``unixdgram``) and the pty. Both run on absolute deadlines in real time (RATE = 1), as on the aircraft: since
+issue #16's compiled kernels the emulated vehicle (the simulated assembly with its motors and 512 Hz PX4 loops, three
+Python nodes, the FMU's MAVLink) uses 21 % / 37 % of its period (p50 / p99) in a whole flight here, the central
+11.8 % / 23.7 %; these four passed at 1 with both cores also kept busy by two other processes. (Before, the vehicle
+needed about 1.25 s of CPU per simulated second and the tests ran at 1/4.) The tests run alone (marker ``realtime``,
+after the rest). Every time below is simulated (diagram) time, here equal to wall time.
 
 - a whole flight: pre-arm, arm, take off, track independent-6d, land, disarm; tracking within 1.5x the pure
   simulation's errors over the track phase;
@@ -45,7 +45,7 @@ ASM = load_assembly("prototype")
 PLAN = load_scenario("flight-independent-6d")
 REST_Z = float(PLAN.initial_position[2])  # m, the COM at rest on the gear
 PY = [sys.executable, "-m", "ava_app.cli"]
-RATE = 1 / 4  # simulated s per wall s, both processes
+RATE = 1.0  # simulated s per wall s, both processes
 
 
 class Vehicle:
