@@ -34,6 +34,8 @@ __all__ = [
     "payload_accelerations_f",
     "sub_aircraft_angular_acceleration_f",
     "wrench_from_sub_attitudes_f",
+    "mv9",
+    "rows9",
 ]
 
 
@@ -145,7 +147,13 @@ def sub_aircraft_angular_acceleration(
 
 
 @jitable
-def _mv9(M: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
+def rows9(a: Any, at: int = 0) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """The 3x3 matrix stored row-major in ``a[at:at + 9]`` as the 9-tuple :func:`mv9` takes (a kernel's arrays)."""
+    return a[at], a[at + 1], a[at + 2], a[at + 3], a[at + 4], a[at + 5], a[at + 6], a[at + 7], a[at + 8]
+
+
+@jitable
+def mv9(M: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
     m0, m1, m2, m3, m4, m5, m6, m7, m8 = M
     v0, v1, v2 = v
     return m0 * v0 + m1 * v1 + m2 * v2, m3 * v0 + m4 * v1 + m5 * v2, m6 * v0 + m7 * v1 + m8 * v2
@@ -157,9 +165,9 @@ def sub_aircraft_angular_acceleration_f(
 ) -> tuple[float, float, float]:
     """:func:`sub_aircraft_angular_acceleration` on floats: ``J_inv (tau - w × J w) + d`` (rad/s²)."""
     w0, w1, w2 = w_B
-    h0, h1, h2 = _mv9(J, w_B)
+    h0, h1, h2 = mv9(J, w_B)
     t0, t1, t2 = tau_B
-    a = _mv9(J_inv, (t0 - (w1 * h2 - w2 * h1), t1 - (w2 * h0 - w0 * h2), t2 - (w0 * h1 - w1 * h0)))
+    a = mv9(J_inv, (t0 - (w1 * h2 - w2 * h1), t1 - (w2 * h0 - w0 * h2), t2 - (w0 * h1 - w1 * h0)))
     if d_B is None:
         return a
     d0, d1, d2 = d_B
@@ -180,19 +188,19 @@ def payload_accelerations_f(
     d_tau_P: Any = None,
 ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """:func:`payload_accelerations` on floats (``R_WP``, ``M_t``, ``M_t_inv`` row-major 9-sequences)."""
-    f0, f1, f2 = _mv9(R_WP, F0_P)
+    f0, f1, f2 = mv9(R_WP, F0_P)
     if d_f_W is not None:
         f0, f1, f2 = f0 + d_f_W[0], f1 + d_f_W[1], f2 + d_f_W[2]
     k = 1.0 / m_t
     a_W = (f0 * k, f1 * k, f2 * k - gravity)
     w0, w1, w2 = w_WP_P
-    h0, h1, h2 = _mv9(M_t, w_WP_P)
+    h0, h1, h2 = mv9(M_t, w_WP_P)
     r0 = tau0_P[0] + (h1 * w2 - h2 * w1)
     r1 = tau0_P[1] + (h2 * w0 - h0 * w2)
     r2 = tau0_P[2] + (h0 * w1 - h1 * w0)
     if d_tau_P is not None:
         r0, r1, r2 = r0 + d_tau_P[0], r1 + d_tau_P[1], r2 + d_tau_P[2]
-    return a_W, _mv9(M_t_inv, (r0, r1, r2))
+    return a_W, mv9(M_t_inv, (r0, r1, r2))
 
 
 @jitable

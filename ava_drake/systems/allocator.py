@@ -10,6 +10,7 @@ import osqp
 import scipy.sparse as sp
 from pydrake.systems.framework import LeafSystem
 
+from ..eom import mv9
 from ..jit import jitable, kernel
 from ..limits import thrust_polytope
 from ..osqp_status import status_name, status_of, usable_solution
@@ -82,6 +83,7 @@ def thrust_vectors_to_setpoints(
     n = Y_P.shape[0]
     T = np.empty(n)
     R_WB_d = np.empty((n, 3, 3))
+    R = (R_WP[0, 0], R_WP[0, 1], R_WP[0, 2], R_WP[1, 0], R_WP[1, 1], R_WP[1, 2], R_WP[2, 0], R_WP[2, 1], R_WP[2, 2])
     for i in range(n):
         y0, y1, y2 = Y_P[i, 0], Y_P[i, 1], Y_P[i, 2]
         T[i] = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
@@ -89,14 +91,14 @@ def thrust_vectors_to_setpoints(
             y0, y1, y2 = y0 / T[i], y1 / T[i], y2 / T[i]
         else:
             y0, y1, y2 = 0.0, 0.0, 1.0  # the platform normal
-        z = _mv(R_WP, y0, y1, y2)
+        z = mv9(R, (y0, y1, y2))
         c, s = math.cos(headings[i]), math.sin(headings[i])
-        h = _mv(R_WP, c, s, 0.0)
+        h = mv9(R, (c, s, 0.0))
         d = h[0] * z[0] + h[1] * z[1] + h[2] * z[2]
         bx = (h[0] - d * z[0], h[1] - d * z[1], h[2] - d * z[2])
         nx = math.sqrt(bx[0] * bx[0] + bx[1] * bx[1] + bx[2] * bx[2])
         if nx < 0.1:
-            h = _mv(R_WP, -s, c, 0.0)
+            h = mv9(R, (-s, c, 0.0))
             d = h[0] * z[0] + h[1] * z[1] + h[2] * z[2]
             by = (h[0] - d * z[0], h[1] - d * z[1], h[2] - d * z[2])
             ny = math.sqrt(by[0] * by[0] + by[1] * by[1] + by[2] * by[2])
@@ -108,16 +110,6 @@ def thrust_vectors_to_setpoints(
         for r in range(3):
             R_WB_d[i, r, 0], R_WB_d[i, r, 1], R_WB_d[i, r, 2] = bx[r], by[r], z[r]
     return T, R_WB_d
-
-
-@jitable
-def _mv(R: np.ndarray, v0: float, v1: float, v2: float) -> tuple[float, float, float]:
-    """R v for a 3x3 array and a 3-vector given as floats."""
-    return (
-        R[0, 0] * v0 + R[0, 1] * v1 + R[0, 2] * v2,
-        R[1, 0] * v0 + R[1, 1] * v1 + R[1, 2] * v2,
-        R[2, 0] * v0 + R[2, 1] * v1 + R[2, 2] * v2,
-    )
 
 
 @kernel

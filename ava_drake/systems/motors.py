@@ -66,22 +66,17 @@ class MotorDynamics(LeafSystem):
         t0 = np.zeros(n) if initial_thrust is None else np.asarray(initial_thrust, dtype=float)
         s0 = [math.sqrt(min(max(t0[i] / (4.0 * k[i, _K_FMAX]), 0.0), 1.0)) for i in range(n)]
         speeds0 = np.repeat(s0, 4)
-        thrust0, torque0, motor0 = self._outputs(speeds0.tolist())
+        out0 = motor_outputs(speeds0, k)  # thrusts (n), torques (3n), motor thrusts (4n) of the start speeds
         self._speed = self.DeclareDiscreteState(BasicVector(speeds0))
-        self._thrust = self.DeclareDiscreteState(BasicVector(np.array(thrust0)))
-        self._torque = self.DeclareDiscreteState(BasicVector(np.array(torque0)))
-        self._motor = self.DeclareDiscreteState(BasicVector(np.array(motor0)))
+        self._thrust = self.DeclareDiscreteState(BasicVector(out0[0:n]))
+        self._torque = self.DeclareDiscreteState(BasicVector(out0[n : 4 * n]))
+        self._motor = self.DeclareDiscreteState(BasicVector(out0[4 * n :]))
         self._cmd_port = self.DeclareVectorInputPort("motor_command", 4 * n)
         self.DeclarePeriodicDiscreteUpdateEvent(dt, 0.0, self._update)
         motor_tick(readonly(speeds0), np.zeros(4 * n), 0.0, k)  # load the kernel at build time (_update's types)
         self.DeclareStateOutputPort("thrust", self._thrust)
         self.DeclareStateOutputPort("torque", self._torque)
         self.DeclareStateOutputPort("motor_thrust", self._motor)
-
-    def _outputs(self, speeds: list[float]) -> tuple[list[float], list[float], list[float]]:
-        out = motor_outputs(np.asarray(speeds, dtype=float), self._k)
-        n = self._n
-        return out[0:n].tolist(), out[n : 4 * n].tolist(), out[4 * n :].tolist()
 
     def _update(self, context, discrete_state):
         out = motor_tick(

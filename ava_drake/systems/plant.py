@@ -38,9 +38,9 @@ def payload_derivatives(
     R9 = quat_to_rotmat_f(q)
     F0, tau0 = eom.wrench_from_sub_attitudes_f(R9, subs, thrust, l_P)
     tau0 = (tau0[0] + ts[0], tau0[1] + ts[1], tau0[2] + ts[2])
-    Mt = (M_t[0], M_t[1], M_t[2], M_t[3], M_t[4], M_t[5], M_t[6], M_t[7], M_t[8])
-    Mi = (M_t_inv[0], M_t_inv[1], M_t_inv[2], M_t_inv[3], M_t_inv[4], M_t_inv[5], M_t_inv[6], M_t_inv[7], M_t_inv[8])
-    a_W, alpha_P = eom.payload_accelerations_f(m_t, Mt, Mi, g, R9, w, F0, tau0, (d[0], d[1], d[2]), (d[3], d[4], d[5]))
+    a_W, alpha_P = eom.payload_accelerations_f(
+        m_t, eom.rows9(M_t), eom.rows9(M_t_inv), g, R9, w, F0, tau0, (d[0], d[1], d[2]), (d[3], d[4], d[5])
+    )
     qd = quat_derivative_f(q, w)
     out = np.empty(13)
     out[0], out[1], out[2] = x[7], x[8], x[9]
@@ -66,9 +66,7 @@ def sub_attitude_derivatives(x: np.ndarray, tau: np.ndarray, ts: np.ndarray, d: 
             t[1] + (r[1] * ts[0] + r[4] * ts[1] + r[7] * ts[2]),
             t[2] + (r[2] * ts[0] + r[5] * ts[1] + r[8] * ts[2]),
         )
-    Jt = (J[0], J[1], J[2], J[3], J[4], J[5], J[6], J[7], J[8])
-    Ji = (J_inv[0], J_inv[1], J_inv[2], J_inv[3], J_inv[4], J_inv[5], J_inv[6], J_inv[7], J_inv[8])
-    alpha = eom.sub_aircraft_angular_acceleration_f(Jt, Ji, w, t, (d[0], d[1], d[2]))
+    alpha = eom.sub_aircraft_angular_acceleration_f(eom.rows9(J), eom.rows9(J_inv), w, t, (d[0], d[1], d[2]))
     qd = quat_derivative_f(q, w)
     out = np.empty(7)
     out[0], out[1], out[2], out[3] = qd

@@ -7,7 +7,8 @@ import time
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from ..jit import jitable, kernel, readonly
+from ..eom import mv9, rows9
+from ..jit import kernel, readonly
 from ..params import Assembly
 from ..rotations import quat_to_rotmat_f
 from ..state import PAYLOAD_STATE_SIZE, REF_A, REF_ALPHA, REF_P, REF_Q, REF_V, REF_W, REFERENCE_SIZE
@@ -22,16 +23,6 @@ _REF_P, _REF_V, _REF_A, _REF_Q, _REF_W, _REF_ALPHA = (s.start for s in (REF_P, R
 # the kernel's parameters (TlcController._k): m_t (kg), g (m/s²), K_P1, K_I1, K_3, K_4, K_i, the limits of ∫e_R
 # (rad·s), ∫e_p (m·s) and w_0d (rad/s), then M_t and K_2 row-major (9 each)
 _K_MT, _K_K2, _K_SIZE = 10, 19, 28
-
-
-@jitable
-def _mv(M: np.ndarray, at: int, v0: float, v1: float, v2: float) -> tuple[float, float, float]:
-    """M v for the row-major 3x3 M[at:at + 9]."""
-    return (
-        M[at] * v0 + M[at + 1] * v1 + M[at + 2] * v2,
-        M[at + 3] * v0 + M[at + 4] * v1 + M[at + 5] * v2,
-        M[at + 6] * v0 + M[at + 7] * v1 + M[at + 8] * v2,
-    )
 
 
 @kernel
@@ -71,7 +62,8 @@ def tlc_step(
         for c in range(3):
             P[3 * r + c] = R[r] * D[c] + R[3 + r] * D[3 + c] + R[6 + r] * D[6 + c]
     e_R = (0.5 * (P[5] - P[7]), 0.5 * (P[6] - P[2]), 0.5 * (P[1] - P[3]))  # ½ (R_DP − R_DPᵀ)^∨, R_DP = R_PDᵀ
-    w_d = _mv(P, 0, ref[_REF_W], ref[_REF_W + 1], ref[_REF_W + 2])  # w̄_0
+    P9 = rows9(P)
+    w_d = mv9(P9, (ref[_REF_W], ref[_REF_W + 1], ref[_REF_W + 2]))  # w̄_0
     # conditional integration: an axis whose w_0d (with the integral so far) is clipped holds its integral
     iR = np.empty(3)
     grow_any = False
@@ -84,10 +76,10 @@ def tlc_step(
                 iR[j] = min(max(int_R[j] + e_R[j] * dt, -int_R_lim), int_R_lim)
     out[9], out[10], out[11] = iR[0], iR[1], iR[2]
     # analytic derivative of w_0d (in F1)
-    Pa = _mv(P, 0, ref[_REF_ALPHA], ref[_REF_ALPHA + 1], ref[_REF_ALPHA + 2])
+    Pa = mv9(P9, (ref[_REF_ALPHA], ref[_REF_ALPHA + 1], ref[_REF_ALPHA + 2]))
     dw = (w[0] - w_d[0], w[1] - w_d[1], w[2] - w_d[2])
     tr = P[0] + P[4] + P[8]
-    PE = _mv(P, 0, dw[0], dw[1], dw[2])
+    PE = mv9(P9, dw)
     wc = np.empty(3)
     ac = np.empty(3)
     for j in range(3):
@@ -99,9 +91,10 @@ def tlc_step(
         ac[j] = w_dot + (-kI1 * e_R[j] - kP1 * e_R_dot) if abs(w_d[j] + wt) < w_lim else 0.0
         out[6 + j] = wc[j]
     # --- inner loop, eqs. (21)-(23)
-    Ma = _mv(k, _K_MT, ac[0], ac[1], ac[2])
-    Mw = _mv(k, _K_MT, wc[0], wc[1], wc[2])
-    Kd = _mv(k, _K_K2, w[0] - wc[0], w[1] - wc[1], w[2] - wc[2])
+    M_t, K2 = rows9(k, _K_MT), rows9(k, _K_K2)
+    Ma = mv9(M_t, (ac[0], ac[1], ac[2]))
+    Mw = mv9(M_t, (wc[0], wc[1], wc[2]))
+    Kd = mv9(K2, (w[0] - wc[0], w[1] - wc[1], w[2] - wc[2]))
     for j in range(3):
         j1, j2 = (j + 1) % 3, (j + 2) % 3
         out[3 + j] = Ma[j] + (wc[j1] * Mw[j2] - wc[j2] * Mw[j1]) - Kd[j]
